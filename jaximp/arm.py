@@ -1,0 +1,292 @@
+"""Loading an arm: a fixed-base serial chain of hinge/slide joints with one torque motor per joint.
+
+``load_arm`` accepts a bundled name ("puma560", "planar2") or a path to an MJCF or URDF file and
+returns an immutable :class:`Arm`. The arm is not a pytree: it is static configuration that jitted
+functions close over (its MJX model holds the arrays).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import mujoco
+import numpy as np
+
+from jaximp._mjx import mjx
+from jaximp.errors import ArmError
+
+BUNDLED = ("puma560", "planar2")
+_MODEL_SUFFIXES = (".xml", ".mjcf", ".urdf")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Arm:
+    """A serial arm ready for simulation. Build it with :func:`load_arm`.
+
+    Attributes:
+      name: model name.
+      source: file it was loaded from.
+      mj_model: the compiled ``mujoco.MjModel`` (with the motors jaximp drives).
+      ee_site: name of the end-effector site; ``ee_site_id``/``ee_body_id`` its ids.
+      joint_names: ``(nv,)`` names of the joints, in dof order.
+      joint_range: ``(nv, 2)`` joint limits (rad or m); ``[-inf, inf]`` where unlimited.
+      torque_limit: ``(nv,)`` symmetric joint torque limits (N m); ``inf`` where unlimited.
+      home: ``(nv,)`` home configuration (keyframe "home" if the model has one, else ``qpos0``).
+      actuator_dof: ``(nu,)`` dof driven by each actuator; ``actuator_gear`` its gear.
+    """
+
+    name: str
+    source: str
+    mj_model: mujoco.MjModel
+    ee_site: str
+    ee_site_id: int
+    ee_body_id: int
+    joint_names: tuple[str, ...]
+    joint_range: np.ndarray
+    torque_limit: np.ndarray
+    home: np.ndarray
+    actuator_dof: np.ndarray
+    actuator_gear: np.ndarray
+    _mjx_cache: dict = dataclasses.field(default_factory=dict, repr=False)
+
+    @property
+    def nv(self) -> int:
+        """Number of joints (= dofs = configuration size, since all joints are hinges or slides)."""
+        return self.mj_model.nv
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        """The MJX model, in the float precision currently enabled in JAX (cached per precision)."""
+        x64 = bool(jax.config.jax_enable_x64)
+        if x64 not in self._mjx_cache:
+            # First use may be inside a trace: build concrete arrays, not tracers, for the cache.
+            with jax.ensure_compile_time_eval():
+                self._mjx_cache[x64] = mjx.put_model(self.mj_model)
+        return self._mjx_cache[x64]
+
+    def dof_to_ctrl(self) -> np.ndarray:
+        """``(nu, nv)`` matrix turning joint torques into actuator controls (ctrl = S @ tau)."""
+        S = np.zeros((self.mj_model.nu, self.nv))
+        S[np.arange(self.mj_model.nu), self.actuator_dof] = 1.0 / self.actuator_gear
+        return S
+
+
+def bundled_path(name: str) -> Path:
+    """Path of a bundled model file ("puma560", "planar2")."""
+    return Path(str(resources.files("jaximp") / "models" / f"{name}.xml"))
+
+
+def load_arm(
+    name_or_path: str | Path,
+    ee_site: str = "ee",
+    *,
+    ee_body: str | None = None,
+    add_motors: bool = True,
+    torque_limits: Sequence[float] | None = None,
+    armature: bool | Sequence[float] = False,
+    friction: bool = False,
+) -> Arm:
+    """Load a fixed-base serial arm.
+
+    Args:
+      name_or_path: a bundled name (``"puma560"``, ``"planar2"``) or a path to an MJCF (``.xml``)
+        or URDF (``.urdf``) file.
+      ee_site: name of the end-effector site.
+      ee_body: instead of a site, the body (URDF link) whose frame is the end effector; a site named
+        ``ee_site`` is added at its origin. Links attached by fixed joints are kept for this.
+      add_motors: give each joint a torque motor when the model has no actuators (URDF files never
+        do); limits come from the joint's ``actuatorfrcrange`` (a URDF's ``effort``) or
+        ``torque_limits``.
+      torque_limits: ``(nv,)`` joint torque limits (N m) overriding the model's.
+      armature: add rotor inertia to the joints: ``True`` takes the model's custom numeric
+        ``jaximp_armature`` (the PUMA 560's Jm G^2), or give ``(nv,)`` values in kg m^2.
+      friction: add the model's published friction (custom numerics ``jaximp_damping``, viscous,
+        and ``jaximp_frictionloss``, Coulomb).
+
+    Returns:
+      an :class:`Arm`.
+
+    Raises:
+      FileNotFoundError: no such file. ArmError: the model cannot be parsed, has a floating base,
+      no movable joints, joints that are not hinges/slides, a branched tree, no such site/body, or
+      actuators that are not one torque motor per joint.
+
+    Example:
+      >>> arm = load_arm("puma560")
+      >>> arm.nv
+      6
+    """
+    path = _resolve(name_or_path)
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # MuJoCo raises ValueError with the parser's message
+        raise ArmError(f"could not parse the model file {path}: {exc}") from exc
+
+    joints = list(spec.joints)
+    if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in joints):
+        raise ArmError(
+            f"{path} has a floating base (free joint); jaximp simulates fixed-base arms: "
+            "remove the free joint or weld the base to the world"
+        )
+    if not joints:
+        raise ArmError(f"{path} has no movable joints")
+    bad = [j.name for j in joints if j.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
+    if bad:
+        raise ArmError(f"{path}: joints {bad} are not hinge or slide joints; jaximp needs a serial chain of those")
+
+    if ee_body is not None:
+        body = spec.body(ee_body)
+        if body is None:
+            names = [b.name for b in spec.bodies if b.name]
+            raise ArmError(f"{path} has no body (link) named {ee_body!r}; bodies are {names}")
+        body.add_site(name=ee_site, pos=[0, 0, 0])
+    elif spec.site(ee_site) is None:
+        sites = [s.name for s in spec.sites if s.name]
+        bodies = [b.name for b in spec.bodies if b.name and b.name != "world"]
+        raise ArmError(
+            f"{path} has no end-effector site named {ee_site!r} (sites: {sites}); pass ee_site=... or "
+            f"ee_body=one of {bodies}"
+        )
+
+    _apply_joint_options(spec, path, armature, friction)
+    if not list(spec.actuators):
+        if not add_motors:
+            raise ArmError(f"{path} has no actuators; pass add_motors=True to give each joint a torque motor")
+        _add_motors(spec, path, torque_limits)
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise ArmError(f"MuJoCo could not compile {path}: {exc}") from exc
+    return _make_arm(model, spec.modelname or path.stem, path, ee_site, torque_limits)
+
+
+def _resolve(name_or_path: str | Path) -> Path:
+    if isinstance(name_or_path, str) and name_or_path in BUNDLED:
+        return bundled_path(name_or_path)
+    path = Path(name_or_path)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no arm model at {str(path)!r}: give a bundled name ({', '.join(BUNDLED)}) or the path "
+            "of an MJCF (.xml) or URDF (.urdf) file"
+        )
+    if path.is_dir() or path.suffix.lower() not in _MODEL_SUFFIXES:
+        raise ArmError(f"{path} is not an MJCF (.xml) or URDF (.urdf) file")
+    return path
+
+
+def _custom_numeric(spec: mujoco.MjSpec, name: str, path: Path, nv: int, option: str) -> np.ndarray:
+    numeric = spec.numeric(name)
+    if numeric is None:
+        raise ArmError(f"{option}=True needs the custom numeric {name!r} in {path}; pass the values instead")
+    values = np.asarray(numeric.data, dtype=float)
+    if values.shape != (nv,):
+        raise ArmError(f"custom numeric {name!r} in {path} has {values.size} values, expected {nv}")
+    return values
+
+
+def _apply_joint_options(spec, path: Path, armature, friction: bool) -> None:
+    joints = list(spec.joints)
+    nv = len(joints)
+    if armature is not False:
+        values = (
+            _custom_numeric(spec, "jaximp_armature", path, nv, "armature")
+            if armature is True
+            else np.asarray(armature, dtype=float)
+        )
+        if values.shape != (nv,) or not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise ArmError(f"armature must be {nv} finite non-negative values, got {armature!r}")
+        for joint, value in zip(joints, values):
+            joint.armature = float(value)
+    if friction:
+        damping = _custom_numeric(spec, "jaximp_damping", path, nv, "friction")
+        frictionloss = _custom_numeric(spec, "jaximp_frictionloss", path, nv, "friction")
+        for joint, b, fl in zip(joints, damping, frictionloss):
+            joint.damping = [float(b), 0.0, 0.0]  # MuJoCo 4: linear term first
+            joint.frictionloss = float(fl)
+
+
+def _add_motors(spec, path: Path, torque_limits) -> None:
+    joints = list(spec.joints)
+    limits = None if torque_limits is None else _check_limits(torque_limits, len(joints))
+    for i, joint in enumerate(joints):
+        if limits is not None:
+            limit = limits[i]
+        else:
+            lo, hi = joint.actfrcrange
+            limit = min(abs(lo), abs(hi)) if (lo, hi) != (0.0, 0.0) else np.inf
+        actuator = spec.add_actuator(name=f"jaximp_motor_{joint.name or i}", target=joint.name)
+        actuator.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        if np.isfinite(limit):
+            actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            actuator.ctrlrange = [-limit, limit]
+        if not joint.name:
+            raise ArmError(f"{path}: joint {i} has no name; name every joint so motors can be attached")
+
+
+def _check_limits(torque_limits, nv: int) -> np.ndarray:
+    limits = np.asarray(torque_limits, dtype=float)
+    if limits.shape != (nv,) or np.any(~(limits > 0)):
+        raise ArmError(f"torque_limits must be {nv} positive values (N m), got {torque_limits!r}")
+    return limits
+
+
+def _make_arm(model: mujoco.MjModel, name: str, path: Path, ee_site: str, torque_limits) -> Arm:
+    if model.nq != model.nv:
+        raise ArmError(f"{path}: nq={model.nq} != nv={model.nv}; only hinge and slide joints are supported")
+    # A serial chain: each dof's parent is the previous dof.
+    if not np.array_equal(model.dof_parentid, np.arange(model.nv) - 1):
+        raise ArmError(f"{path} is not a serial chain (its joints branch); jaximp drives single serial arms")
+    site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, ee_site)
+    body_id = int(model.site_bodyid[site_id])
+    if model.body_dofnum[body_id] == 0 and model.body_weldid[body_id] == 0:
+        raise ArmError(f"{path}: the end-effector site {ee_site!r} is fixed to the world, not to the arm")
+
+    nu = model.nu
+    trn_ok = model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
+    motor_ok = (model.actuator_gaintype == mujoco.mjtGain.mjGAIN_FIXED) & (
+        model.actuator_biastype == mujoco.mjtBias.mjBIAS_NONE
+    ) & (model.actuator_dyntype == mujoco.mjtDyn.mjDYN_NONE)
+    if not np.all(trn_ok & motor_ok):
+        names = [model.actuator(i).name for i in np.flatnonzero(~(trn_ok & motor_ok))]
+        raise ArmError(
+            f"{path}: actuators {names} are not direct joint torque motors (<motor joint=...>); "
+            "jaximp computes joint torques itself"
+        )
+    act_dof = model.jnt_dofadr[model.actuator_trnid[:, 0]]
+    if nu != model.nv or sorted(act_dof.tolist()) != list(range(model.nv)):
+        driven = set(act_dof.tolist())
+        missing = [model.joint(model.dof_jntid[i]).name for i in range(model.nv) if i not in driven]
+        raise ArmError(
+            f"{path}: needs exactly one torque motor per joint; joints without one: {missing}, "
+            f"actuators: {nu} for {model.nv} joints"
+        )
+    gear = model.actuator_gear[:, 0].copy()
+    torque = np.full(model.nv, np.inf)
+    limited = model.actuator_ctrllimited.astype(bool)
+    torque[act_dof[limited]] = np.abs(model.actuator_ctrlrange[limited]).min(axis=1) * np.abs(gear[limited])
+    if torque_limits is not None:
+        torque = _check_limits(torque_limits, model.nv)
+
+    joint_range = np.tile([-np.inf, np.inf], (model.nv, 1))
+    lim = model.jnt_limited.astype(bool)
+    joint_range[lim] = model.jnt_range[lim]
+    key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "home")
+    home = model.key_qpos[key].copy() if key >= 0 else model.qpos0.copy()
+    return Arm(
+        name=name,
+        source=str(path),
+        mj_model=model,
+        ee_site=ee_site,
+        ee_site_id=int(site_id),
+        ee_body_id=body_id,
+        joint_names=tuple(model.joint(model.dof_jntid[i]).name for i in range(model.nv)),
+        joint_range=joint_range,
+        torque_limit=torque,
+        home=home,
+        actuator_dof=act_dof.astype(int),
+        actuator_gear=gear,
+    )

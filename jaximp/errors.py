@@ -1,0 +1,17 @@
+"""Exceptions raised by jaximp. All derive from ValueError so callers can catch bad input broadly."""
+
+
+class JaximpError(ValueError):
+    """Base class of jaximp's input and model errors."""
+
+
+class ArmError(JaximpError):
+    """The arm model cannot be loaded or is not a fixed-base serial arm jaximp can drive."""
+
+
+class UnreachablePoseError(JaximpError):
+    """Inverse kinematics found no joint configuration within the limits for a task-space pose."""
+
+
+class ResultFileError(JaximpError):
+    """A results file is missing, truncated, of an unknown format version, or not jaximp's."""

@@ -1,0 +1,111 @@
+"""Inverse kinematics: damped least squares projected onto the joint limits, with restarts."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaximp import compile as _compile
+from jaximp import kinematics, rotation
+from jaximp.arm import Arm
+from jaximp.errors import UnreachablePoseError
+
+
+def ik_iterations(arm: Arm, p_d, R_d, q0, *, iterations: int = 300, damping: float = 1e-2, max_step: float = 0.3):
+    """Pure DLS iterations from ``q0 (nv,)`` towards pose ``(p_d (3,), R_d (3, 3))``.
+
+    Each iteration takes ``dq = J^T (J J^T + damping^2 I)^-1 e``, limits its norm to ``max_step``
+    and clips ``q`` to the joint limits. Returns ``(q (nv,), error (6,))``.
+    """
+    lo, hi = _finite_range(arm)
+    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
+
+    def body(_, q):
+        d = kinematics.position_data(arm, q)
+        p, R = kinematics.pose_from_data(arm, d)
+        e = kinematics.pose_error(p_d, R_d, p, R)
+        J = kinematics.jacobian_from_data(arm, d)
+        A = J @ J.T + damping**2 * jnp.eye(6, dtype=J.dtype)
+        dq = J.T @ jnp.linalg.solve(A, e)
+        norm = jnp.linalg.norm(dq)
+        dq = dq * jnp.minimum(1.0, max_step / jnp.maximum(norm, 1e-12))
+        return jnp.clip(q + dq, lo, hi)
+
+    q = jax.lax.fori_loop(0, iterations, body, jnp.asarray(q0))
+    p, R = kinematics.ee_pose(arm, q)
+    return q, kinematics.pose_error(p_d, R_d, p, R)
+
+
+def _finite_range(arm: Arm):
+    lo = np.where(np.isfinite(arm.joint_range[:, 0]), arm.joint_range[:, 0], -np.pi)
+    hi = np.where(np.isfinite(arm.joint_range[:, 1]), arm.joint_range[:, 1], np.pi)
+    return lo, hi
+
+
+@functools.lru_cache(maxsize=32)
+def _batched_ik(arm: Arm, x64: bool):
+    del x64  # part of the cache key: the traced model's precision
+    return _compile.jit(jax.vmap(functools.partial(ik_iterations, arm), in_axes=(None, None, 0)))
+
+
+def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts: int = 16, seed: int = 0, tol=None):
+    """Joint configuration ``(nv,)`` (NumPy) reaching an end-effector pose, within the joint limits.
+
+    Args:
+      arm: the arm.
+      position: ``(3,)`` target position (m), or a ``(6,)`` pose ``[x, y, z, roll, pitch, yaw]``.
+      rotation_matrix: ``(3, 3)`` target rotation (omit when ``position`` is a 6-vector).
+      q_init: starting guess (default ``arm.home``); of the solutions found, the closest to it wins.
+      restarts: extra random starts inside the joint limits, solved at once with ``vmap``.
+      tol: largest accepted position (m) and orientation (rad) error; default 1e-9 in float64,
+        2e-5 in float32.
+
+    Raises:
+      UnreachablePoseError: no start converged (the pose is outside the workspace or the limits).
+
+    Example:
+      >>> q0 = solve_ik(arm, [0.45, -0.15, 0.6, 0.0, 3.14159, 0.0])
+    """
+    p_d, R_d = _target(position, rotation_matrix)
+    x64 = bool(jax.config.jax_enable_x64)
+    if tol is None:
+        tol = 1e-9 if x64 else 2e-5
+    q_init = np.asarray(arm.home if q_init is None else q_init, dtype=float)
+    if q_init.shape != (arm.nv,):
+        raise ValueError(f"q_init must have shape ({arm.nv},), got {q_init.shape}")
+    lo, hi = _finite_range(arm)
+    rng = np.random.default_rng(seed)
+    starts = np.vstack([np.clip(q_init, lo, hi), rng.uniform(lo, hi, size=(restarts, arm.nv))])
+    q, err = _batched_ik(arm, x64)(jnp.asarray(p_d), jnp.asarray(R_d), jnp.asarray(starts))
+    q, err = np.asarray(q), np.asarray(err)
+    worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
+    ok = worst <= tol
+    if not ok.any():
+        best = int(np.argmin(worst))
+        raise UnreachablePoseError(
+            f"pose (position {np.round(p_d, 4).tolist()} m, rpy "
+            f"{np.round(np.asarray(rotation.matrix_to_rpy(R_d)), 4).tolist()} rad) is not reachable by "
+            f"{arm.name} within its joint limits: the best of {len(starts)} starts is off by "
+            f"{np.linalg.norm(err[best, :3]):.3g} m and {np.linalg.norm(err[best, 3:]):.3g} rad"
+        )
+    candidates = np.flatnonzero(ok)
+    return q[candidates[np.argmin(np.linalg.norm(q[candidates] - q_init, axis=1))]]
+
+
+def _target(position, rotation_matrix):
+    position = np.asarray(position, dtype=float)
+    if rotation_matrix is None:
+        if position.shape != (6,):
+            raise ValueError(
+                f"give a (6,) pose [x, y, z, roll, pitch, yaw] or a (3,) position with a (3, 3) rotation; got shape {position.shape}"
+            )
+        return position[:3], np.asarray(rotation.rpy_to_matrix(position[3:]))
+    R = np.asarray(rotation_matrix, dtype=float)
+    if position.shape != (3,) or R.shape != (3, 3):
+        raise ValueError(f"position must be (3,) and rotation (3, 3); got {position.shape} and {R.shape}")
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError("rotation must be a proper rotation matrix (R R^T = I, det R = +1)")
+    return position, R

@@ -1,0 +1,24 @@
+"""Shared fixtures. Arms are loaded once per session so jitted functions (cached per arm) are
+compiled once; ``x64`` switches float64 on for one test and back off afterwards."""
+
+import jax
+import pytest
+
+import jaximp
+
+
+@pytest.fixture(scope="session")
+def puma():
+    return jaximp.load_arm("puma560")
+
+
+@pytest.fixture(scope="session")
+def planar():
+    return jaximp.load_arm("planar2")
+
+
+@pytest.fixture
+def x64():
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", False)

@@ -1,0 +1,121 @@
+"""JAX kinematics against C MuJoCo, rotation helpers, gradients, and inverse kinematics."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import jaximp
+from jaximp import kinematics, rotation
+
+
+def mujoco_pose_jac(arm, q):
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    jacp, jacr = np.zeros((3, arm.nv)), np.zeros((3, arm.nv))
+    mujoco.mj_jacSite(m, d, jacp, jacr, arm.ee_site_id)
+    return d.site_xpos[arm.ee_site_id].copy(), d.site_xmat[arm.ee_site_id].reshape(3, 3).copy(), np.vstack([jacp, jacr])
+
+
+def random_q(arm, n, seed=1):
+    lo, hi = arm.joint_range.T
+    return np.random.default_rng(seed).uniform(lo, hi, (n, arm.nv))
+
+
+@pytest.mark.parametrize("precision", ["f32", "f64"])
+def test_jax_kinematics_match_c_mujoco(request, puma, precision):
+    if precision == "f64":
+        request.getfixturevalue("x64")
+    tol = 1e-12 if precision == "f64" else 2e-5
+    qs = random_q(puma, 8)
+    pose = jax.jit(jax.vmap(lambda q: kinematics.ee_pose(puma, q)))
+    jac = jax.jit(jax.vmap(lambda q: kinematics.ee_jacobian(puma, q)))
+    p, R = pose(jnp.asarray(qs))
+    J = jac(jnp.asarray(qs))
+    assert p.dtype == (jnp.float64 if precision == "f64" else jnp.float32)
+    for i, q in enumerate(qs):
+        p_ref, R_ref, J_ref = mujoco_pose_jac(puma, q)
+        np.testing.assert_allclose(p[i], p_ref, atol=tol)
+        np.testing.assert_allclose(R[i], R_ref, atol=tol)
+        np.testing.assert_allclose(J[i], J_ref, atol=tol)
+
+
+def test_gradients_of_pose_jacobian_and_orientation_error(puma, x64):
+    q = jnp.asarray(random_q(puma, 1, seed=3)[0])
+    check_grads(jax.jit(lambda q: kinematics.ee_pose(puma, q)), (q,), order=1, modes=["fwd", "rev"])
+    check_grads(jax.jit(lambda q: kinematics.ee_jacobian(puma, q)), (q,), order=1, modes=["fwd", "rev"])
+    R0 = rotation.rpy_to_matrix(jnp.array([0.3, -0.4, 1.2]))
+    err = jax.jit(lambda w: rotation.orientation_error(R0, rotation.exp(w) @ R0))
+    for w in [jnp.zeros(3), jnp.array([0.2, -0.1, 0.5]), jnp.array([0.0, 0.0, 3.0])]:
+        check_grads(err, (w,), order=2, modes=["fwd", "rev"])
+    # At zero error the orientation error is -w to first order: its Jacobian is -I.
+    np.testing.assert_allclose(jax.jacobian(err)(jnp.zeros(3)), -np.eye(3), atol=1e-12)
+
+
+def test_log_exp_round_trip_including_near_pi(x64):
+    rng = np.random.default_rng(0)
+    axes = rng.normal(size=(50, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0, np.pi, 44), [0.0, 1e-9, 1e-4, np.pi - 1e-6, np.pi - 1e-3, np.pi]])
+    w = jnp.asarray(axes * angles[:, None])
+    w_back = rotation.log(rotation.exp(w))
+    same = np.linalg.norm(np.asarray(w_back - w), axis=1) < 1e-6
+    # At exactly pi, w and -w are the same rotation.
+    flipped = np.linalg.norm(np.asarray(w_back + w), axis=1) < 1e-6
+    assert np.all(same | (flipped & (angles > np.pi - 1e-5)))
+    g = jax.vmap(jax.jacobian(lambda w: rotation.log(rotation.exp(w))))(w)
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_rpy_quaternion_and_matrix_agree_with_mujoco(x64):
+    rng = np.random.default_rng(2)
+    for rpy in rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi], (20, 3)):
+        R = np.asarray(rotation.rpy_to_matrix(jnp.asarray(rpy)))
+        Rz, Ry, Rx = (np.asarray(rotation.exp(jnp.asarray(a * e))) for a, e in zip(rpy[::-1], np.eye(3)[::-1]))
+        np.testing.assert_allclose(R, Rz @ Ry @ Rx, atol=1e-12)
+        np.testing.assert_allclose(rotation.matrix_to_rpy(jnp.asarray(R)), rpy, atol=1e-10)
+        quat = np.asarray(rotation.matrix_to_quat(jnp.asarray(R)))
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, quat)
+        np.testing.assert_allclose(mat.reshape(3, 3), R, atol=1e-10)
+        np.testing.assert_allclose(rotation.quat_to_matrix(jnp.asarray(quat)), R, atol=1e-12)
+
+
+def test_ik_round_trips_fk(puma, x64):
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        # Stay away from the wrist singularity (q5 = 0) and the joint limits.
+        q = puma.home + rng.uniform(-0.4, 0.4, 6)
+        p, R = (np.asarray(a) for a in kinematics.ee_pose(puma, jnp.asarray(q)))
+        q_ik = jaximp.solve_ik(puma, p, R)
+        assert np.all(q_ik >= puma.joint_range[:, 0]) and np.all(q_ik <= puma.joint_range[:, 1])
+        p2, R2 = kinematics.ee_pose(puma, jnp.asarray(q_ik))
+        assert np.max(np.abs(np.asarray(p2) - p)) < 1e-6
+        assert np.max(np.abs(np.asarray(rotation.orientation_error(R, R2)))) < 1e-6
+
+
+def test_ik_accepts_a_pose_vector_in_float32(puma):
+    p, R = kinematics.ee_pose(puma, jnp.asarray(puma.home + 0.1))
+    pose = np.concatenate([np.asarray(p), np.asarray(rotation.matrix_to_rpy(R))])
+    q = jaximp.solve_ik(puma, pose)
+    p2, _ = kinematics.ee_pose(puma, jnp.asarray(q))
+    np.testing.assert_allclose(p2, p, atol=5e-5)
+
+
+@pytest.mark.parametrize(
+    "args, kwargs, error, message",
+    [
+        (([2.0, 0.0, 0.5, 0, 0, 0],), {}, jaximp.UnreachablePoseError, "is not reachable by puma560 within its joint limits"),
+        (([0.5, 0.0, 0.5],), {}, ValueError, "give a \\(6,\\) pose"),
+        (([0.5, 0.0, 0.5], np.ones((3, 3))), {}, ValueError, "proper rotation matrix"),
+        (([0.5, 0.0, 0.5, 0, 0, 0],), {"q_init": np.zeros(5)}, ValueError, "q_init must have shape \\(6,\\)"),
+    ],
+)
+def test_ik_bad_input(puma, args, kwargs, error, message):
+    with pytest.raises(error, match=message):
+        jaximp.solve_ik(puma, *args, **kwargs)
