@@ -1,20 +1,50 @@
-"""jaximp: differentiable, batched impedance control of robot arms on JAX and MuJoCo MJX."""
+"""jaximp: differentiable, batched impedance control of robot arms on JAX and MuJoCo MJX.
 
+Importing jaximp changes no global JAX setting.
+"""
+
+from jaximp import external, metrics, rotation, trajectory
+from jaximp.actuator import Actuator
 from jaximp.arm import Arm, load_arm
+from jaximp.compile import jit
+from jaximp.control import Gains, LawConfig
 from jaximp.errors import ArmError, JaximpError, ResultFileError, UnreachablePoseError
 from jaximp.ik import solve_ik
 from jaximp.kinematics import ee_jacobian, ee_pose
+from jaximp.result import Result, health_check, load_result
+from jaximp.scene import Wall
+from jaximp.simulate import simulate
+from jaximp.trajectory import Reference, arc, from_arrays, hold, quintic, waypoints
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Actuator",
     "Arm",
     "ArmError",
+    "Gains",
     "JaximpError",
+    "LawConfig",
+    "Reference",
+    "Result",
     "ResultFileError",
     "UnreachablePoseError",
+    "Wall",
+    "arc",
     "ee_jacobian",
     "ee_pose",
+    "external",
+    "from_arrays",
+    "health_check",
+    "hold",
+    "jit",
     "load_arm",
+    "load_result",
+    "metrics",
+    "quintic",
+    "rotation",
+    "simulate",
     "solve_ik",
+    "trajectory",
+    "waypoints",
 ]

@@ -31,6 +31,7 @@ class Arm:
       name: model name.
       source: file it was loaded from.
       mj_model: the compiled ``mujoco.MjModel`` (with the motors jaximp drives).
+      spec: the ``mujoco.MjSpec`` it was compiled from (scenes copy it and add contact geoms).
       ee_site: name of the end-effector site; ``ee_site_id``/``ee_body_id`` its ids.
       joint_names: ``(nv,)`` names of the joints, in dof order.
       joint_range: ``(nv, 2)`` joint limits (rad or m); ``[-inf, inf]`` where unlimited.
@@ -42,6 +43,7 @@ class Arm:
     name: str
     source: str
     mj_model: mujoco.MjModel
+    spec: mujoco.MjSpec
     ee_site: str
     ee_site_id: int
     ee_body_id: int
@@ -161,7 +163,7 @@ def load_arm(
         model = spec.compile()
     except Exception as exc:
         raise ArmError(f"MuJoCo could not compile {path}: {exc}") from exc
-    return _make_arm(model, spec.modelname or path.stem, path, ee_site, torque_limits)
+    return _make_arm(model, spec, path, ee_site, torque_limits)
 
 
 def _resolve(name_or_path: str | Path) -> Path:
@@ -234,7 +236,7 @@ def _check_limits(torque_limits, nv: int) -> np.ndarray:
     return limits
 
 
-def _make_arm(model: mujoco.MjModel, name: str, path: Path, ee_site: str, torque_limits) -> Arm:
+def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: str, torque_limits) -> Arm:
     if model.nq != model.nv:
         raise ArmError(f"{path}: nq={model.nq} != nv={model.nv}; only hinge and slide joints are supported")
     # A serial chain: each dof's parent is the previous dof.
@@ -277,9 +279,10 @@ def _make_arm(model: mujoco.MjModel, name: str, path: Path, ee_site: str, torque
     key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "home")
     home = model.key_qpos[key].copy() if key >= 0 else model.qpos0.copy()
     return Arm(
-        name=name,
+        name=spec.modelname or path.stem,
         source=str(path),
         mj_model=model,
+        spec=spec,
         ee_site=ee_site,
         ee_site_id=int(site_id),
         ee_body_id=body_id,

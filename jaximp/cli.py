@@ -1,11 +1,23 @@
-"""The ``jaximp`` command line. Errors in options or inputs are printed without a traceback."""
+"""The ``jaximp`` command line. Errors in options or inputs are printed without a traceback.
+
+  jaximp info [ARM]            model summary
+  jaximp simulate [options]    the original's scenario (or yours): results, metrics, figures
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
+from pathlib import Path
 
 from jaximp.errors import JaximpError
+
+SIMULATE_KEYS = {
+    "arm", "law", "gains", "scene", "f_ext", "f_ext_wrench", "f_ext_t0", "f_ext_t1", "duration", "dt",
+    "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature",
+}
 
 
 def _info(args) -> int:
@@ -16,20 +28,160 @@ def _info(args) -> int:
     return 0
 
 
+def read_gains(path):
+    """Gains from a JSON file with keys ``K``, ``B`` and optionally ``F_d`` (lists)."""
+    from jaximp.control import Gains
+
+    path = Path(path)
+    if not path.is_file():
+        raise JaximpError(f"no gains file at {str(path)!r}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise JaximpError(f"gains file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict) or not {"K", "B"} <= set(data) or set(data) - {"K", "B", "F_d"}:
+        keys = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise JaximpError(f"gains file {path} must hold keys K, B and optionally F_d; got {keys}")
+    return Gains(K=data["K"], B=data["B"], F_d=data.get("F_d"))
+
+
+def write_gains(path, gains) -> None:
+    import numpy as np
+
+    data = {"K": np.asarray(gains.K).tolist(), "B": np.asarray(gains.B).tolist(), "F_d": np.asarray(gains.F_d).tolist()}
+    Path(path).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _read_config(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise JaximpError(f"no config file at {str(path)!r}")
+    try:
+        if path.suffix == ".toml":
+            import tomllib
+
+            data = tomllib.loads(path.read_text())
+        else:
+            data = json.loads(path.read_text())
+    except Exception as exc:
+        raise JaximpError(f"config file {path} could not be read: {exc}") from exc
+    unknown = set(data) - SIMULATE_KEYS
+    if unknown:
+        raise JaximpError(f"config file {path} has unknown keys {sorted(unknown)}; known keys: {sorted(SIMULATE_KEYS)}")
+    return data
+
+
+def _simulate(args) -> int:
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from jaximp import actuator, external, health_check, metrics, plots, scenario
+    from jaximp.arm import load_arm
+    from jaximp.simulate import simulate
+    from jaximp.trajectory import quintic
+
+    arm = scenario.default_arm() if args.arm is None else load_arm(args.arm, armature=args.armature)
+    if args.scene == "wall":
+        sc = scenario.wall(arm, args.duration, args.dt)
+    else:
+        sc = scenario.default(arm, args.duration, args.dt)
+    reference = sc.reference
+    if args.start is not None or args.end is not None:
+        reference = quintic(args.start or scenario.START, args.end or scenario.END, args.duration, args.dt)
+    gains = read_gains(args.gains) if args.gains else sc.gains
+    f_ext = None
+    if args.f_ext != "none":
+        t1 = args.f_ext_t1 if args.f_ext == "ramp" else args.f_ext_t1 - args.f_ext_t0
+        f_ext = external.PROFILES[args.f_ext](reference.time, args.f_ext_wrench, args.f_ext_t0, t1)
+    act = actuator.Actuator(
+        saturation=None if args.saturation == "none" else args.saturation, dead_zone=args.dead_zone, delay=args.delay
+    )
+    out = Path(args.out)
+    print(f"jaximp simulate: {arm.name}, law {args.law}, {len(reference)} steps of {args.dt * 1e3:g} ms, scene {args.scene}")
+    start = time.perf_counter()
+    result = simulate(arm, reference, gains, law=args.law, f_ext=f_ext, scene=sc.wall, actuator=act, dt=args.dt)
+    result = jax.block_until_ready(result).numpy()
+    elapsed = time.perf_counter() - start
+    out.mkdir(parents=True, exist_ok=True)
+    result.save(out / "result.npz")
+    result.save(out / "result.mat")
+    values = metrics.summary(result)
+    if sc.wall is not None:
+        values["contact_force_rms_error"] = float(metrics.contact_force_rms_error(result, gains.F_d))
+    values["diverged"] = bool(result.diverged)
+    values["wall_time_s"] = elapsed
+    (out / "metrics.json").write_text(json.dumps(values, indent=2) + "\n")
+    write_gains(out / "gains.json", gains)
+    figures = plots.save_standard_figures(result, gains, out)
+    health = health_check(result)
+    (out / "health.txt").write_text(health + "\n")
+    print(health)
+    print()
+    for name, value in values.items():
+        print(f"{name:<26}{value:.6g}" if isinstance(value, float) else f"{name:<26}{value}")
+    print(f"\nwrote result.npz, result.mat, metrics.json, gains.json, health.txt and {len(figures)} figures to {out}/")
+    return 1 if result.diverged else 0
+
+
+def _floats6(text: str):
+    values = [float(v) for v in text.replace(",", " ").split()]
+    if len(values) != 6:
+        raise argparse.ArgumentTypeError(f"expected 6 numbers, got {len(values)}: {text!r}")
+    return values
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaximp", description=__doc__)
+    parser = argparse.ArgumentParser(prog="jaximp", description="Differentiable, batched impedance control on JAX and MuJoCo MJX.")
     sub = parser.add_subparsers(dest="command", required=True)
+
     info = sub.add_parser("info", help="print a summary of an arm model")
     info.add_argument("arm", nargs="?", default="puma560", help="bundled name or MJCF/URDF path (default puma560)")
     info.add_argument("--ee-site", default="ee", help="end-effector site name")
     info.add_argument("--ee-body", default=None, help="end-effector body/link name (instead of a site)")
     info.set_defaults(func=_info)
+
+    sim = sub.add_parser("simulate", help="run the closed loop and write results and figures")
+    sim.add_argument("--config", help="TOML or JSON file holding any of these options (command line wins)")
+    sim.add_argument("--arm", help="MJCF/URDF file or bundled name (default: PUMA 560 with motor inertia)")
+    sim.add_argument("--armature", action="store_true", help="with --arm: add the model's jaximp_armature")
+    sim.add_argument("--law", choices=["jt", "full"], default="jt")
+    sim.add_argument("--gains", help="JSON file with K, B (and optionally F_d) as lists")
+    sim.add_argument("--scene", choices=["none", "wall"], default="none", help="wall: slide along a table pressing 10 N")
+    sim.add_argument("--f-ext", choices=["none", "step", "ramp", "pulse"], default="none", help="external wrench profile")
+    sim.add_argument("--f-ext-wrench", type=_floats6, default=[0, 0, -10, 0, 0, 0], help="its wrench, 6 numbers (N, N m)")
+    sim.add_argument("--f-ext-t0", type=float, default=2.0, help="profile start time (s)")
+    sim.add_argument("--f-ext-t1", type=float, default=2.5, help="ramp end / pulse end time (s)")
+    sim.add_argument("--start", type=_floats6, help="start pose x y z roll pitch yaw (m, rad)")
+    sim.add_argument("--end", type=_floats6, help="end pose x y z roll pitch yaw (m, rad)")
+    sim.add_argument("--duration", type=float, default=5.0, help="s (default 5)")
+    sim.add_argument("--dt", type=float, default=1e-3, help="control and integration step, s (default 0.001)")
+    sim.add_argument("--saturation", choices=["clip", "smooth", "none"], default="clip")
+    sim.add_argument("--dead-zone", type=float, default=0.0, help="N m")
+    sim.add_argument("--delay", type=int, default=0, help="transport delay in control periods")
+    sim.add_argument("--x64", action="store_true", help="run in float64")
+    sim.add_argument("--out", default="jaximp-out", help="output folder (default ./jaximp-out)")
+    sim.set_defaults(func=_simulate)
     return parser
 
 
+def _apply_config(parser, args, argv) -> None:
+    """Options from --config, unless given on the command line."""
+    config = _read_config(args.config)
+    defaults = vars(parser.parse_args([args.command]))
+    for key, value in config.items():
+        if getattr(args, key) == defaults.get(key):
+            setattr(args, key, value)
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
+        if getattr(args, "config", None):
+            _apply_config(parser, args, argv)
         return args.func(args)
     except (JaximpError, FileNotFoundError, ValueError) as exc:
         print(f"jaximp {args.command}: error: {exc}", file=sys.stderr)

@@ -1,0 +1,234 @@
+"""Impedance control laws, pure functions of the arm, the MJX state, a reference sample and gains.
+
+``"jt"`` (the original's law): ``tau = J^T (F_d + K e + B de) + qfrc_bias``, gravity, Coriolis and
+centrifugal torques compensated with MJX's bias force.
+
+``"full"`` (operational-space impedance): ``tau = J^T (Lambda (a_d - Jdot dq) + F_d + K e + B de)
++ qfrc_bias`` with the task-space inertia ``Lambda = (J M^-1 J^T)^-1``, so that the closed loop
+is ``Lambda de_dot_dot + B de + K e = -F_ext``: the chosen spring and damper, with the arm's own
+task inertia. Lambda is computed with damped least squares whose damping grows smoothly as the
+smallest singular value of J drops below a threshold.
+
+Here ``e = [p_d - p; log(R_d R^T)]`` and ``de = [v_d - v; w_d - w]`` (base axes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaximp import kinematics
+from jaximp._mjx import mjx
+from jaximp.arm import Arm
+from jaximp.errors import JaximpError
+# Not re-exported by mujoco.mjx: back-substitution with the factor MJX already made, and dJ/dt.
+from mujoco.mjx._src.smooth import solve_m
+from mujoco.mjx._src.support import jac_dot
+
+LAWS = ("jt", "full")
+
+
+def _is_concrete(x) -> bool:
+    return isinstance(x, (np.ndarray, list, tuple, float, int)) or (
+        isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Impedance gains, validated on construction.
+
+    Attributes:
+      K: stiffness, ``(6,)`` diagonal or ``(6, 6)`` symmetric positive definite; translational
+        rows in N/m, rotational in N m/rad. A leading batch axis ``(B, 6)`` / ``(B, 6, 6)`` holds B
+        settings (for :func:`jaximp.sweep`).
+      B: damping, same shapes (N s/m, N m s/rad).
+      F_d: desired contact wrench ``(6,)`` (N, N m), default zero; ``(B, 6)`` when batched.
+
+    Example:
+      >>> Gains(K=[100, 100, 100, 10, 10, 10], B=[10, 10, 10, 1, 1, 1])
+    """
+
+    K: jax.Array
+    B: jax.Array
+    F_d: jax.Array | None = None
+
+    def __post_init__(self):
+        if not (_is_concrete(self.K) and _is_concrete(self.B)):
+            return  # rebuilt by JAX inside a transformation: already validated
+        K = _gain_array(self.K, "K")
+        B = _gain_array(self.B, "B")
+        F_d = np.zeros(6) if self.F_d is None else np.asarray(self.F_d, dtype=float)
+        if F_d.shape[-1:] != (6,) or F_d.ndim > 2 or not np.all(np.isfinite(F_d)):
+            raise JaximpError(f"F_d must be a finite (6,) wrench [Fx, Fy, Fz, Mx, My, Mz] (or (B, 6)), got shape {F_d.shape}")
+        # One batch shape for all three, so every leaf can be vmapped along axis 0.
+        shapes = [_batch(K), _batch(B), F_d.shape[:-1]]
+        try:
+            batch = np.broadcast_shapes(*shapes)
+        except ValueError:
+            raise JaximpError(f"K, B and F_d have incompatible batch shapes {shapes}") from None
+        K = np.broadcast_to(K, batch + K.shape[len(_batch(K)) :]).copy()
+        B = np.broadcast_to(B, batch + B.shape[len(_batch(B)) :]).copy()
+        F_d = np.broadcast_to(F_d, batch + (6,)).copy()
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "F_d", F_d)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return _batch(self.K)
+
+    def matrices(self):
+        """``(K (..., 6, 6), B (..., 6, 6))`` whatever form the gains were given in."""
+        return as_matrix(self.K), as_matrix(self.B)
+
+
+def _is_matrix(a) -> bool:
+    return a.ndim >= 2 and a.shape[-2:] == (6, 6)
+
+
+def _batch(a) -> tuple[int, ...]:
+    return a.shape[:-2] if _is_matrix(a) else a.shape[:-1]
+
+
+def as_matrix(g):
+    """A ``(..., 6)`` diagonal or ``(..., 6, 6)`` gain as a ``(..., 6, 6)`` matrix."""
+    g = jnp.asarray(g)
+    return g if _is_matrix(g) else g[..., :, None] * jnp.eye(6, dtype=g.dtype)
+
+
+def _gain_array(value, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    unit = "N/m and N m/rad" if name == "K" else "N s/m and N m s/rad"
+    if not (a.shape[-1:] == (6,) and a.ndim <= 3):
+        raise JaximpError(
+            f"{name} must be a (6,) diagonal or a (6, 6) matrix ({unit}), optionally with a leading batch "
+            f"axis; got shape {a.shape}"
+        )
+    if not np.all(np.isfinite(a)):
+        raise JaximpError(f"{name} contains NaN or inf: {a!r}")
+    if _is_matrix(a):
+        if not np.allclose(a, np.swapaxes(a, -1, -2), rtol=1e-9, atol=1e-9):
+            raise JaximpError(f"{name} must be symmetric")
+        eig = np.linalg.eigvalsh(a)
+        if np.any(eig <= 0):
+            raise JaximpError(f"{name} must be positive definite; smallest eigenvalue {eig.min():.3g}")
+    else:
+        if a.ndim > 2:
+            raise JaximpError(f"{name} as diagonals must be (6,) or (B, 6), got shape {a.shape}")
+        if np.any(a <= 0):
+            raise JaximpError(f"{name} must be positive ({unit}); got {a.tolist()}")
+    return a
+
+
+@dataclasses.dataclass(frozen=True)
+class LawConfig:
+    """Static options of the control law.
+
+    Attributes:
+      law: ``"jt"`` or ``"full"``.
+      singular_threshold: smallest singular value of J (m or rad per rad) below which damped least
+        squares starts damping Lambda's inversion.
+      max_damping: damping ``lambda`` reached as the smallest singular value goes to zero.
+      null_stiffness, null_damping: null-space posture gains for arms with more than 6 joints
+        (N m/rad, N m s/rad), pulling towards ``rest`` (default: the arm's home configuration).
+    """
+
+    law: str = "jt"
+    singular_threshold: float = 0.05
+    max_damping: float = 0.05
+    null_stiffness: float = 10.0
+    null_damping: float = 2.0
+
+    def __post_init__(self):
+        if self.law not in LAWS:
+            raise JaximpError(f"unknown law {self.law!r}; choose one of {LAWS}")
+        for name in ("singular_threshold", "max_damping"):
+            if not getattr(self, name) > 0:
+                raise JaximpError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("null_stiffness", "null_damping"):
+            if not getattr(self, name) >= 0:
+                raise JaximpError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TaskState:
+    """End-effector state read from an MJX state after the position and velocity stages.
+
+    position ``(3,)``, rotation ``(3, 3)``, jacobian ``(6, nv)``, twist ``(6,)`` = ``J dq``,
+    singular_values ``(min(6, nv),)`` of J.
+    """
+
+    position: jax.Array
+    rotation: jax.Array
+    jacobian: jax.Array
+    twist: jax.Array
+    singular_values: jax.Array
+
+    @property
+    def condition_number(self):
+        s = self.singular_values
+        return s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny)
+
+
+def task_state(arm: Arm, d: mjx.Data) -> TaskState:
+    p, R = kinematics.pose_from_data(arm, d)
+    J = kinematics.jacobian_from_data(arm, d)
+    # Singular values only: their derivative is defined even when two coincide.
+    s = jnp.linalg.svd(J, compute_uv=False)
+    return TaskState(p, R, J, J @ d.qvel, s)
+
+
+def impedance_wrench(gains: Gains, e, de):
+    """``F_d + K e + B de`` ``(6,)`` for diagonal or full gains."""
+    K, B = gains.matrices()
+    return gains.F_d + K @ e + B @ de
+
+
+def dls_damping(singular_values, config: LawConfig):
+    """Damping ``lambda^2`` of damped least squares: zero while the smallest singular value is above
+    the threshold, growing smoothly (C1) to ``max_damping^2`` as it goes to zero."""
+    ratio = jnp.clip(singular_values[-1] / config.singular_threshold, 0.0, 1.0)
+    return config.max_damping**2 * (1.0 - ratio**2) ** 2
+
+
+def torque(arm: Arm, m: mjx.Model, d: mjx.Data, task: TaskState, ref, gains: Gains, config: LawConfig, rest):
+    """Joint torques ``(nv,)`` of the chosen law.
+
+    Args:
+      m, d: MJX model and data after ``fwd_position`` and ``fwd_velocity`` (bias forces, the
+        factorised mass matrix and body velocities are read, not recomputed).
+      task: :func:`task_state` of ``d``.
+      ref: reference sample ``(p_d (3,), R_d (3, 3), v_d (6,), a_d (6,))``.
+      rest: ``(nv,)`` null-space rest posture (used when nv > 6).
+    """
+    p_d, R_d, v_d, a_d = ref
+    e = kinematics.pose_error(p_d, R_d, task.position, task.rotation)
+    de = v_d - task.twist
+    F = impedance_wrench(gains, e, de)
+    J = task.jacobian
+    if config.law == "full":
+        Minv_JT = solve_m(m, d, J.T)  # (nv, 6)
+        A = J @ Minv_JT + dls_damping(task.singular_values, config) * jnp.eye(6, dtype=J.dtype)
+        jacp_dot, jacr_dot = jac_dot(m, d, task.position, arm.ee_body_id)
+        Jdot_dq = jnp.concatenate([jacp_dot.T, jacr_dot.T]) @ d.qvel
+        F = F + jnp.linalg.solve(A, a_d - Jdot_dq)
+    tau = J.T @ F + d.qfrc_bias
+    if arm.nv > 6:
+        tau = tau + _null_space_torque(m, d, J, config, rest)
+    return tau
+
+
+def _null_space_torque(m, d, J, config: LawConfig, rest):
+    """Posture torque projected so it produces no end-effector acceleration: ``N^T tau0`` with the
+    dynamically consistent ``N = I - Jbar J``, ``Jbar = M^-1 J^T Lambda``."""
+    Minv_JT = solve_m(m, d, J.T)
+    Lambda_inv = J @ Minv_JT + 1e-6 * jnp.eye(6, dtype=J.dtype)
+    Jbar = Minv_JT @ jnp.linalg.inv(Lambda_inv)
+    tau0 = config.null_stiffness * (rest - d.qpos) - config.null_damping * d.qvel
+    return tau0 - J.T @ (Jbar.T @ tau0)

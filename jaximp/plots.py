@@ -1,0 +1,196 @@
+"""The original's six standard figures, and a 3D path plot, with matplotlib (Agg backend).
+
+Never imported by the numerical core. Each function takes a :class:`jaximp.Result` (NumPy or
+JAX arrays) and returns a ``matplotlib.figure.Figure``; :func:`save_standard_figures` writes all
+of them as PNG files named ``1-1_pose.png`` ... ``2-3_gains_force.png`` and ``3d_path.png``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+POSE_LABELS = ["x (m)", "y (m)", "z (m)", "roll (deg)", "pitch (deg)", "yaw (deg)"]
+TWIST_LABELS = ["vx (m/s)", "vy (m/s)", "vz (m/s)", "wx (rad/s)", "wy (rad/s)", "wz (rad/s)"]
+
+
+def _np(result):
+    return result.numpy() if hasattr(result, "numpy") else result
+
+
+def _angles_deg(pose):
+    """Pose with unwrapped angles in degrees (roll near +-pi would otherwise jump)."""
+    out = np.array(pose, dtype=float)
+    out[:, 3:] = np.degrees(np.unwrap(out[:, 3:], axis=0))
+    return out
+
+
+def _grid(title, rows, cols, figsize=(12, 7)):
+    fig, axes = plt.subplots(rows, cols, figsize=figsize, sharex=True, squeeze=False)
+    fig.suptitle(title)
+    return fig, axes
+
+
+def pose(result):
+    """1-1: desired vs actual end-effector pose."""
+    r = _np(result)
+    x, x_d = _angles_deg(r.x), _angles_deg(r.x_d)
+    fig, axes = _grid("1-1 End-effector pose: desired vs actual", 2, 3)
+    for i, ax in enumerate(axes.flat):
+        ax.plot(r.time, x_d[:, i], "--", label="desired")
+        ax.plot(r.time, x[:, i], label="actual")
+        ax.set_ylabel(POSE_LABELS[i])
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend()
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    return fig
+
+
+def pose_error(result):
+    """1-2: position error (mm) and orientation error (deg), log map components."""
+    r = _np(result)
+    fig, axes = _grid("1-2 Pose error e = [p_d - p; log(R_d R^T)]", 2, 1, figsize=(10, 6))
+    for i, name in enumerate("xyz"):
+        axes[0, 0].plot(r.time, 1e3 * r.e[:, i], label=f"e_{name}")
+        axes[1, 0].plot(r.time, np.degrees(r.e[:, 3 + i]), label=f"e_r{name}")
+    axes[0, 0].set_ylabel("position error (mm)")
+    axes[1, 0].set_ylabel("orientation error (deg)")
+    axes[1, 0].set_xlabel("time (s)")
+    for ax in axes.flat:
+        ax.legend(loc="upper right")
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def joints(result):
+    """1-3: joint angles and velocities."""
+    r = _np(result)
+    fig, axes = _grid("1-3 Joint angles and velocities", 2, 1, figsize=(10, 6))
+    for j in range(r.q.shape[1]):
+        axes[0, 0].plot(r.time, np.degrees(r.q[:, j]), label=f"q{j + 1}")
+        axes[1, 0].plot(r.time, np.degrees(r.dq[:, j]), label=f"dq{j + 1}")
+    axes[0, 0].set_ylabel("joint angle (deg)")
+    axes[1, 0].set_ylabel("joint velocity (deg/s)")
+    axes[1, 0].set_xlabel("time (s)")
+    for ax in axes.flat:
+        ax.legend(loc="upper right", ncol=3, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def torques(result):
+    """2-1: joint torques with the motor limits drawn."""
+    r = _np(result)
+    nv = r.tau.shape[1]
+    cols = min(nv, 3)
+    rows = int(np.ceil(nv / cols))
+    fig, axes = _grid("2-1 Joint torques (dashed: motor limits)", rows, cols)
+    for j, ax in enumerate(axes.flat):
+        if j >= nv:
+            ax.set_visible(False)
+            continue
+        ax.plot(r.time, r.tau[:, j])
+        if np.isfinite(r.tau_limit[j]):
+            for s in (-1, 1):
+                ax.axhline(s * r.tau_limit[j], color="r", ls="--", lw=0.8)
+        ax.set_ylabel(f"tau{j + 1} (N m)")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    return fig
+
+
+def velocity(result):
+    """2-2: end-effector twist, desired vs actual."""
+    r = _np(result)
+    fig, axes = _grid("2-2 End-effector velocity: desired vs actual", 2, 3)
+    for i, ax in enumerate(axes.flat):
+        ax.plot(r.time, r.dx_d[:, i], "--", label="desired")
+        ax.plot(r.time, r.dx[:, i], label="actual")
+        ax.set_ylabel(TWIST_LABELS[i])
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend()
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    return fig
+
+
+def gains_and_force(result, gains):
+    """2-3: the K and B settings (bars) and F_ext over time with F_d."""
+    r = _np(result)
+    K, B = (np.asarray(m) for m in gains.matrices())
+    F_d = np.asarray(gains.F_d)
+    fig = plt.figure(figsize=(12, 7))
+    fig.suptitle("2-3 Impedance settings and external wrench")
+    names = ["x", "y", "z", "rx", "ry", "rz"]
+    for k, (mat, title) in enumerate([(K, "stiffness K (N/m, N m/rad)"), (B, "damping B (N s/m, N m s/rad)")]):
+        ax = fig.add_subplot(2, 2, k + 1)
+        ax.bar(names, np.diag(mat))
+        ax.set_yscale("log")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3, axis="y")
+    ax = fig.add_subplot(2, 1, 2)
+    for i in range(3):
+        line = ax.plot(r.time, r.F_ext[:, i], label=f"F_ext {names[i]}")[0]
+        if F_d[i] != 0:
+            ax.axhline(-F_d[i], color=line.get_color(), ls="--", lw=0.8, label=f"-F_d {names[i]}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("force on end effector (N)")
+    ax.legend(loc="upper right", ncol=3, fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def path_3d(result, arrow_every: int = 250):
+    """End-effector path in 3D, desired and actual, with the external force drawn as arrows."""
+    r = _np(result)
+    fig = plt.figure(figsize=(8, 7))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*r.x_d[:, :3].T, "--", label="desired")
+    ax.plot(*r.x[:, :3].T, label="actual")
+    idx = np.arange(0, len(r.time), arrow_every)
+    F = r.F_ext[idx, :3]
+    scale = 0.1 / max(np.abs(F).max(), 1e-9)
+    if np.abs(F).max() > 0:
+        ax.quiver(*r.x[idx, :3].T, *(F * scale).T, color="r", label="F_ext (0.1 m = max)")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title("End-effector path")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def save_standard_figures(result, gains, out_dir) -> list[Path]:
+    """Write the six figures and the 3D path as PNGs into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = {
+        "1-1_pose": pose(result),
+        "1-2_pose_error": pose_error(result),
+        "1-3_joints": joints(result),
+        "2-1_torques": torques(result),
+        "2-2_velocity": velocity(result),
+        "2-3_gains_force": gains_and_force(result, gains),
+        "3d_path": path_3d(result),
+    }
+    paths = []
+    for name, fig in figures.items():
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -1,0 +1,128 @@
+"""Contact scenes: the arm plus a compliant plane (wall or table) touched by a sphere at the end effector.
+
+Only the end-effector sphere and the plane collide (the arm's own geoms never do). The contact
+is soft (``solref``/``solimp``) so forces and their gradients are smooth in the penetration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from jaximp.arm import Arm
+from jaximp.errors import JaximpError
+
+EE_GEOM = "jaximp_ee_sphere"
+PLANE_GEOM = "jaximp_plane"
+
+
+@dataclasses.dataclass(frozen=True)
+class Wall:
+    """A plane through ``point`` with unit ``normal`` pointing towards the arm (free space).
+
+    Attributes:
+      point, normal: ``(3,)`` in base axes (m). A table is ``Wall(point=(0, 0, h), normal=(0, 0, 1))``.
+      solref: MuJoCo ``(timeconst s, dampratio)`` of the contact; larger timeconst is softer.
+      solimp: MuJoCo contact impedance ``(dmin, dmax, width m, midpoint, power)``.
+      friction: sliding friction coefficient; 0 makes a frictionless contact (normal force only).
+      radius: radius (m) of the end-effector contact sphere, centred on the ee site.
+    """
+
+    point: tuple = (0.7, 0.0, 0.5)
+    normal: tuple = (-1.0, 0.0, 0.0)
+    solref: tuple = (0.01, 1.0)
+    solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
+    friction: float = 0.0
+    radius: float = 0.01
+
+    def __post_init__(self):
+        point, normal = np.asarray(self.point, float), np.asarray(self.normal, float)
+        if point.shape != (3,) or normal.shape != (3,) or not np.all(np.isfinite(point)):
+            raise JaximpError(f"Wall needs a (3,) point and a (3,) normal, got {self.point!r} and {self.normal!r}")
+        if not np.linalg.norm(normal) > 1e-9:
+            raise JaximpError("Wall normal must be non-zero")
+        if not (self.solref[0] > 0 and self.solref[1] > 0):
+            raise JaximpError(f"Wall solref (timeconst, dampratio) must be positive, got {self.solref!r}")
+        if not (self.friction >= 0 and self.radius > 0):
+            raise JaximpError(f"Wall friction must be >= 0 and radius > 0, got {self.friction!r}, {self.radius!r}")
+        object.__setattr__(self, "point", tuple(float(v) for v in point))
+        object.__setattr__(self, "normal", tuple(float(v) for v in normal / np.linalg.norm(normal)))
+        object.__setattr__(self, "solref", tuple(float(v) for v in self.solref))
+        object.__setattr__(self, "solimp", tuple(float(v) for v in self.solimp))
+
+    @property
+    def condim(self) -> int:
+        return 1 if self.friction == 0 else 3
+
+
+@functools.lru_cache(maxsize=16)
+def contact_arm(arm: Arm, wall: Wall) -> Arm:
+    """The arm with the wall and an end-effector contact sphere added (same joints and motors)."""
+    spec = arm.spec.copy()
+    site = spec.site(arm.ee_site)
+    body = site.parent
+    body.add_geom(
+        name=EE_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[wall.radius, 0, 0],
+        pos=site.pos,
+        contype=2,
+        conaffinity=0,
+        condim=wall.condim,
+        friction=[wall.friction, 0.005, 0.0001],
+        solref=list(wall.solref),
+        solimp=list(wall.solimp),
+        mass=0,
+        group=2,
+    )
+    quat = Rotation.align_vectors([wall.normal], [[0, 0, 1]])[0].as_quat(scalar_first=True)
+    spec.worldbody.add_geom(
+        name=PLANE_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[2, 2, 0.01],
+        pos=list(wall.point),
+        quat=quat.tolist(),
+        contype=0,
+        conaffinity=2,
+        condim=wall.condim,
+        friction=[wall.friction, 0.005, 0.0001],
+        solref=list(wall.solref),
+        solimp=list(wall.solimp),
+        rgba=[0.6, 0.7, 0.8, 0.5],
+    )
+    model = spec.compile()
+    return dataclasses.replace(arm, mj_model=model, spec=spec, _mjx_cache={})
+
+
+def contact_wrench(arm: Arm, d, site_pos):
+    """Wrench ``(6,)`` that the contacts exert on the end effector, at the ee site, base axes.
+
+    Reads MJX's contact list and constraint forces (after the solver): the normal force and, with
+    friction, the pyramid's tangential forces, converted as MuJoCo's ``mj_contactForce`` does.
+    """
+    ee_geom = mujoco.mj_name2id(arm.mj_model, mujoco.mjtObj.mjOBJ_GEOM, EE_GEOM)
+    contact = d._impl.contact
+    efc_force = d._impl.efc_force
+    wrench = jnp.zeros(6, dtype=site_pos.dtype)
+    for i in range(contact.dim.shape[0]):  # static: the contact slots are fixed for a model
+        adr, dim = int(contact.efc_address[i]), int(contact.dim[i])
+        if adr < 0:
+            continue
+        f = efc_force[adr : adr + max(1, 2 * (dim - 1))]
+        if dim == 1:
+            local = jnp.stack([f[0], 0.0 * f[0], 0.0 * f[0]])
+        else:
+            mu = contact.friction[i, :2]
+            local = jnp.stack([f.sum(), mu[0] * (f[0] - f[1]), mu[1] * (f[2] - f[3])])
+        frame = contact.frame[i].reshape(3, 3)
+        force = frame.T @ local  # acts on geom2, along the normal from geom1 to geom2
+        sign = jnp.where(contact.geom[i, 1] == ee_geom, 1.0, jnp.where(contact.geom[i, 0] == ee_geom, -1.0, 0.0))
+        force = sign * force
+        # The solver's force is zero when the contact is inactive (dist > margin).
+        wrench = wrench + jnp.concatenate([force, jnp.cross(contact.pos[i] - site_pos, force)])
+    return wrench

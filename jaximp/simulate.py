@@ -1,0 +1,159 @@
+"""``simulate``: validate, pick the initial state, compile once per arm and options, run."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaximp import actuator as act
+from jaximp import compile as _compile
+from jaximp import control, rollout, scene
+from jaximp.arm import Arm
+from jaximp.errors import JaximpError
+from jaximp.ik import solve_ik
+from jaximp.result import Result
+from jaximp.trajectory import Reference
+
+
+@functools.lru_cache(maxsize=64)
+def sim_arm_and_model(arm: Arm, dt: float, wall: scene.Wall | None):
+    """The arm to simulate (with the scene's contact geoms) and its MJX model, cached."""
+    from jaximp._mjx import mjx
+
+    sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
+    return sim_arm, mjx.put_model(rollout.sim_model(sim_arm, dt, wall is not None))
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled(arm: Arm, dt: float, config: rollout.SimConfig, x64: bool, checkpoint: bool):
+    del x64  # cache key: the model's float precision
+    sim_arm, m = sim_arm_and_model(arm, dt, config.wall)
+
+    def run(reference, gains, q0, dq0, f_ext):
+        return rollout.rollout(sim_arm, m, config, reference, gains, q0, dq0, f_ext, checkpoint=checkpoint)
+
+    return _compile.jit(run)
+
+
+def make_config(*, law="jt", actuator=None, scene_=None, law_config=None, max_speed=100.0) -> rollout.SimConfig:
+    """Build and validate a :class:`jaximp.rollout.SimConfig` from user-facing options."""
+    if law_config is None:
+        law_config = control.LawConfig(law=law)
+    elif law_config.law != law:
+        law_config = control.LawConfig(**{**law_config.__dict__, "law": law})
+    if actuator is None:
+        actuator = act.Actuator()
+    if not isinstance(actuator, act.Actuator):
+        raise JaximpError(f"actuator must be a jaximp.Actuator, got {type(actuator).__name__}")
+    if scene_ is not None and not isinstance(scene_, scene.Wall):
+        raise JaximpError(f"scene must be a jaximp.Wall or None, got {scene_!r}")
+    if not max_speed > 0:
+        raise JaximpError(f"max_speed must be positive, got {max_speed!r}")
+    return rollout.SimConfig(law=law_config, actuator=actuator, wall=scene_, max_speed=float(max_speed))
+
+
+def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
+    """Checked, float-typed arrays for the rollout: ``(reference tuple, q0, dq0, f_ext, dt)``."""
+    if not isinstance(reference, Reference):
+        raise JaximpError(f"reference must be a jaximp Reference (see jaximp.quintic), got {type(reference).__name__}")
+    T = len(reference)
+    if T < 2:
+        raise JaximpError("reference needs at least 2 samples")
+    ref_dt = reference.dt
+    if dt is None:
+        dt = ref_dt
+    if not (np.isfinite(dt) and dt > 0):
+        raise JaximpError(f"dt must be positive, got {dt!r}")
+    if abs(dt - ref_dt) > 1e-9 * max(dt, 1e-12):
+        raise JaximpError(f"dt={dt} differs from the reference's sample step {ref_dt}; resample the reference at dt")
+    if q0 is None:
+        q0 = solve_ik(arm, np.asarray(reference.position[0]), np.asarray(reference.rotation[0]))
+    q0 = _vector(q0, arm.nv, "q0")
+    lo, hi = arm.joint_range.T
+    outside = np.flatnonzero((q0 < lo - 1e-9) | (q0 > hi + 1e-9))
+    if outside.size:
+        names = [arm.joint_names[i] for i in outside]
+        raise JaximpError(f"q0 is outside the joint limits at {names}: {q0[outside].tolist()} not in {arm.joint_range[outside].tolist()}")
+    dq0 = np.zeros(arm.nv) if dq0 is None else _vector(dq0, arm.nv, "dq0")
+    if f_ext is None:
+        f_ext = np.zeros((T, 6))
+    f_ext = np.asarray(f_ext, dtype=float)
+    if f_ext.shape != (T, 6):
+        raise JaximpError(f"f_ext must have shape (T, 6) = ({T}, 6) to match the reference, got {f_ext.shape}")
+    if not np.all(np.isfinite(f_ext)):
+        raise JaximpError("f_ext contains NaN or inf")
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
+    ref = (cast(reference.time), cast(reference.position), cast(reference.rotation), cast(reference.velocity), cast(reference.acceleration))
+    return ref, cast(q0), cast(dq0), cast(f_ext), float(dt)
+
+
+def _vector(value, n: int, name: str) -> np.ndarray:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (n,):
+        raise JaximpError(f"{name} must have shape ({n},) for this arm, got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise JaximpError(f"{name} contains NaN or inf")
+    return v
+
+
+def cast_gains(gains: control.Gains) -> control.Gains:
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), gains)
+
+
+def simulate(
+    arm: Arm,
+    reference: Reference,
+    gains: control.Gains,
+    *,
+    q0=None,
+    dq0=None,
+    law: str = "jt",
+    f_ext=None,
+    scene: scene.Wall | None = None,
+    actuator: act.Actuator | None = None,
+    dt: float | None = None,
+    law_config: control.LawConfig | None = None,
+    max_speed: float = 100.0,
+    checkpoint: bool = False,
+) -> Result:
+    """Run the impedance-controlled arm along a reference at a fixed step.
+
+    Args:
+      arm: from :func:`jaximp.load_arm`.
+      reference: from :mod:`jaximp.trajectory` (``T`` samples at step ``dt``).
+      gains: :class:`jaximp.Gains` (unbatched; use :func:`jaximp.sweep` for many settings).
+      q0: ``(nv,)`` initial joints; default: inverse kinematics of the first reference pose.
+      dq0: ``(nv,)`` initial joint velocities (default zero).
+      law: ``"jt"`` or ``"full"`` (see :mod:`jaximp.control`).
+      f_ext: ``(T, 6)`` wrench applied on the end effector (see :mod:`jaximp.external`).
+      scene: a :class:`jaximp.Wall` for contact, or None.
+      actuator: :class:`jaximp.Actuator` (default: hard saturation at the motor limits).
+      dt: step (s); must equal the reference's sample step (default: that step, 1 ms for the
+        generators' default).
+      law_config: singularity and null-space options (:class:`jaximp.control.LawConfig`).
+      max_speed: joint speed that flags divergence.
+      checkpoint: rematerialise steps in reverse mode (for gradients of long runs).
+
+    Returns:
+      a :class:`jaximp.Result` of ``T`` samples.
+
+    Under ``jax.grad``/``jax.vmap``/``jax.jit`` of your own, pass ``q0`` (inverse kinematics runs
+    outside traces) and wrap the outer function in :func:`jaximp.jit`.
+
+    Example:
+      >>> ref = jaximp.quintic(start, end, 5.0, 1e-3)
+      >>> res = jaximp.simulate(arm, ref, jaximp.Gains(K=[100] * 3 + [10] * 3, B=[10] * 3 + [1] * 3))
+    """
+    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed)
+    if not isinstance(gains, control.Gains):
+        raise JaximpError(f"gains must be a jaximp.Gains, got {type(gains).__name__}")
+    if gains.batch_shape and not isinstance(gains.K, jax.core.Tracer):
+        raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
+    ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
+    fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
+    return fn(ref, cast_gains(gains), q0, dq0, f_ext)
