@@ -1,4 +1,4 @@
-"""MJX, imported once and quietly.
+"""MJX, imported once and quietly, and a trace-safe ``put_model``.
 
 ``mujoco.mjx`` prints "Failed to import warp" to stdout when the optional Warp backend is absent,
 which would pollute the CLI's output; jaximp only uses the JAX backend.
@@ -7,7 +7,17 @@ which would pollute the CLI's output; jaximp only uses the JAX backend.
 import contextlib
 import io
 
+import jax
+
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
-__all__ = ["mjx"]
+
+def put_model(mj_model) -> "mjx.Model":
+    """``mjx.put_model`` that builds concrete arrays even when first called inside a trace, so the
+    result can be cached and reused across traces."""
+    with jax.ensure_compile_time_eval():
+        return mjx.put_model(mj_model)
+
+
+__all__ = ["mjx", "put_model"]

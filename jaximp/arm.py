@@ -16,7 +16,7 @@ import jax
 import mujoco
 import numpy as np
 
-from jaximp._mjx import mjx
+from jaximp._mjx import mjx, put_model
 from jaximp.errors import ArmError
 
 BUNDLED = ("puma560", "planar2")
@@ -65,9 +65,7 @@ class Arm:
         """The MJX model, in the float precision currently enabled in JAX (cached per precision)."""
         x64 = bool(jax.config.jax_enable_x64)
         if x64 not in self._mjx_cache:
-            # First use may be inside a trace: build concrete arrays, not tracers, for the cache.
-            with jax.ensure_compile_time_eval():
-                self._mjx_cache[x64] = mjx.put_model(self.mj_model)
+            self._mjx_cache[x64] = put_model(self.mj_model)
         return self._mjx_cache[x64]
 
     def dof_to_ctrl(self) -> np.ndarray:

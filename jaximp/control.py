@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaximp import kinematics
+from jaximp import kinematics, pytree
 from jaximp._mjx import mjx
 from jaximp.arm import Arm
 from jaximp.errors import JaximpError
@@ -29,6 +29,7 @@ from mujoco.mjx._src.smooth import solve_m
 from mujoco.mjx._src.support import jac_dot
 
 LAWS = ("jt", "full")
+COMPENSATIONS = ("bias", "gravity")
 
 
 def _is_concrete(x) -> bool:
@@ -37,7 +38,7 @@ def _is_concrete(x) -> bool:
     )
 
 
-@jax.tree_util.register_dataclass
+@pytree.register
 @dataclasses.dataclass(frozen=True)
 class Gains:
     """Impedance gains, validated on construction.
@@ -59,7 +60,7 @@ class Gains:
 
     def __post_init__(self):
         if not (_is_concrete(self.K) and _is_concrete(self.B)):
-            return  # rebuilt by JAX inside a transformation: already validated
+            return  # built from traced values (e.g. a tuning parameterisation): checked by construction
         K = _gain_array(self.K, "K")
         B = _gain_array(self.B, "B")
         F_d = np.zeros(6) if self.F_d is None else np.asarray(self.F_d, dtype=float)
@@ -136,9 +137,13 @@ class LawConfig:
       max_damping: damping ``lambda`` reached as the smallest singular value goes to zero.
       null_stiffness, null_damping: null-space posture gains for arms with more than 6 joints
         (N m/rad, N m s/rad), pulling towards ``rest`` (default: the arm's home configuration).
+      compensation: ``"bias"`` adds MJX's full bias force ``C(q, dq) dq + g(q)`` (the original's
+        law); ``"gravity"`` adds ``g(q)`` only, the textbook passive form (the closed loop then
+        dissipates the sum of kinetic and spring energy).
     """
 
     law: str = "jt"
+    compensation: str = "bias"
     singular_threshold: float = 0.05
     max_damping: float = 0.05
     null_stiffness: float = 10.0
@@ -147,6 +152,8 @@ class LawConfig:
     def __post_init__(self):
         if self.law not in LAWS:
             raise JaximpError(f"unknown law {self.law!r}; choose one of {LAWS}")
+        if self.compensation not in COMPENSATIONS:
+            raise JaximpError(f"unknown compensation {self.compensation!r}; choose one of {COMPENSATIONS}")
         for name in ("singular_threshold", "max_damping"):
             if not getattr(self, name) > 0:
                 raise JaximpError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -218,10 +225,16 @@ def torque(arm: Arm, m: mjx.Model, d: mjx.Data, task: TaskState, ref, gains: Gai
         jacp_dot, jacr_dot = jac_dot(m, d, task.position, arm.ee_body_id)
         Jdot_dq = jnp.concatenate([jacp_dot.T, jacr_dot.T]) @ d.qvel
         F = F + jnp.linalg.solve(A, a_d - Jdot_dq)
-    tau = J.T @ F + d.qfrc_bias
+    tau = J.T @ F + (d.qfrc_bias if config.compensation == "bias" else gravity_torque(m, d))
     if arm.nv > 6:
         tau = tau + _null_space_torque(m, d, J, config, rest)
     return tau
+
+
+def gravity_torque(m: mjx.Model, d: mjx.Data):
+    """``g(q)`` ``(nv,)``: the bias force recomputed at zero joint velocity."""
+    still = mjx.com_vel(m, d.replace(qvel=jnp.zeros_like(d.qvel)))
+    return mjx.rne(m, still).qfrc_bias
 
 
 def _null_space_torque(m, d, J, config: LawConfig, rest):

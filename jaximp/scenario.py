@@ -14,7 +14,8 @@ rotational damping B = 1 N m s/rad unstable at a 1 ms explicit step.
 
 The wall scene places a frictionless table 2 cm below the free-space path (z = 0.48 m); the
 reference slides along its surface (the ee contact sphere touching it) and F_d presses down with
-10 N, so the normal force should settle at 10 N while x and the orientation are tracked.
+10 N, so the normal force should settle at 10 N while x and the orientation are tracked; the
+move is followed by a 2 s hold for the force to settle.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 from jaximp.arm import Arm, load_arm
 from jaximp.control import Gains
 from jaximp.scene import Wall
-from jaximp.trajectory import Reference, quintic
+from jaximp.trajectory import Reference, concatenate, hold, quintic
 
 START = (0.45, -0.15, 0.5, -np.pi / 2, 0.0, -np.pi / 2)
 END = (0.65, -0.15, 0.5, -np.pi / 2, 0.0, -np.pi / 4)
@@ -35,6 +36,7 @@ DT = 1e-3
 K_DEFAULT = (100.0, 100.0, 100.0, 10.0, 10.0, 10.0)
 B_DEFAULT = (10.0, 10.0, 10.0, 1.0, 1.0, 1.0)
 WALL_FORCE = 10.0
+WALL_SETTLE = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,8 +59,11 @@ def default(arm: Arm | None = None, duration: float = DURATION, dt: float = DT) 
     return Scenario(arm, quintic(START, END, duration, dt), Gains(K=K_DEFAULT, B=B_DEFAULT))
 
 
-def wall(arm: Arm | None = None, duration: float = DURATION, dt: float = DT, force: float = WALL_FORCE) -> Scenario:
-    """The move along a table 2 cm below the free-space path, pressing down with ``force`` N."""
+def wall(
+    arm: Arm | None = None, duration: float = DURATION, dt: float = DT, force: float = WALL_FORCE, settle: float = WALL_SETTLE
+) -> Scenario:
+    """The move along a table 2 cm below the free-space path, pressing down with ``force`` N,
+    then ``settle`` s holding the end pose."""
     arm = default_arm() if arm is None else arm
     table = Wall(point=(0.55, -0.15, START[2] - 0.02), normal=(0.0, 0.0, 1.0))
     # The ee contact sphere (radius r) touches the table when the ee site is r above it.
@@ -66,4 +71,6 @@ def wall(arm: Arm | None = None, duration: float = DURATION, dt: float = DT, for
     start, end = list(START), list(END)
     start[2] = end[2] = z
     gains = Gains(K=K_DEFAULT, B=B_DEFAULT, F_d=(0.0, 0.0, -force, 0.0, 0.0, 0.0))
-    return Scenario(arm, quintic(start, end, duration, dt), gains, table)
+    move = quintic(start, end, duration, dt)
+    reference = concatenate(move, hold((move.position[-1], move.rotation[-1]), settle, dt)) if settle > 0 else move
+    return Scenario(arm, reference, gains, table)

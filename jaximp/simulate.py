@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import actuator as act
+from jaximp._mjx import put_model
 from jaximp import compile as _compile
 from jaximp import control, rollout, scene
 from jaximp.arm import Arm
@@ -18,13 +19,17 @@ from jaximp.result import Result
 from jaximp.trajectory import Reference
 
 
-@functools.lru_cache(maxsize=64)
 def sim_arm_and_model(arm: Arm, dt: float, wall: scene.Wall | None):
-    """The arm to simulate (with the scene's contact geoms) and its MJX model, cached."""
-    from jaximp._mjx import mjx
+    """The arm to simulate (with the scene's contact geoms) and its MJX model in the current
+    float precision, cached."""
+    return _sim_arm_and_model(arm, dt, wall, bool(jax.config.jax_enable_x64))
 
+
+@functools.lru_cache(maxsize=64)
+def _sim_arm_and_model(arm: Arm, dt: float, wall: scene.Wall | None, x64: bool):
+    del x64  # cache key: put_model makes arrays of the precision enabled now
     sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
-    return sim_arm, mjx.put_model(rollout.sim_model(sim_arm, dt, wall is not None))
+    return sim_arm, put_model(rollout.sim_model(sim_arm, dt, wall is not None))
 
 
 @functools.lru_cache(maxsize=64)

@@ -1,0 +1,121 @@
+"""The impedance laws against a NumPy re-implementation on C MuJoCo quantities; gain validation."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import jaximp
+from jaximp import JaximpError, control
+from jaximp._mjx import mjx
+
+
+def numpy_law(arm, q, dq, ref, gains, law, config):
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = q, dq
+    mujoco.mj_forward(m, d)
+
+    def jac(qq):
+        dd = mujoco.MjData(m)
+        dd.qpos[:] = qq
+        mujoco.mj_kinematics(m, dd)
+        mujoco.mj_comPos(m, dd)
+        J = np.zeros((6, m.nv))
+        mujoco.mj_jacSite(m, dd, J[:3], J[3:], arm.ee_site_id)
+        return J
+
+    J = jac(q)
+    p, R = d.site_xpos[arm.ee_site_id], d.site_xmat[arm.ee_site_id].reshape(3, 3)
+    p_d, R_d, v_d, a_d = ref
+    e = np.concatenate([p_d - p, Rotation.from_matrix(R_d @ R.T).as_rotvec()])
+    de = v_d - J @ dq
+    K, B = (np.asarray(a) for a in gains.matrices())
+    F = gains.F_d + K @ e + B @ de
+    if law == "full":
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        s = np.linalg.svd(J, compute_uv=False)
+        ratio = min(s[-1] / config.singular_threshold, 1.0)
+        lam2 = config.max_damping**2 * (1 - ratio**2) ** 2
+        eps = 1e-6
+        Jdot_dq = (jac(q + eps * dq) - jac(q - eps * dq)) / (2 * eps) @ dq
+        F = F + np.linalg.solve(J @ np.linalg.solve(M, J.T) + lam2 * np.eye(6), a_d - Jdot_dq)
+    return J.T @ F + d.qfrc_bias
+
+
+@pytest.mark.parametrize("law", ["jt", "full"])
+@pytest.mark.parametrize("full_gains", [False, True])
+def test_law_matches_numpy(puma, x64, law, full_gains):
+    rng = np.random.default_rng(7)
+    config = control.LawConfig(law=law)
+    A = rng.normal(size=(6, 6))
+    K = A @ A.T + 50 * np.eye(6) if full_gains else rng.uniform(50, 500, 6)
+    gains = control.Gains(K=K, B=rng.uniform(5, 20, 6), F_d=rng.normal(size=6))
+    m = puma.mjx_model
+
+    @jax.jit
+    def jax_law(q, dq, ref):
+        d = mjx.fwd_velocity(m, mjx.fwd_position(m, mjx.make_data(m).replace(qpos=q, qvel=dq)))
+        return control.torque(puma, m, d, control.task_state(puma, d), ref, gains, config, jnp.asarray(puma.home))
+
+    for i in range(3):
+        q = puma.home + rng.uniform(-0.5, 0.5, 6)
+        dq = rng.normal(0, 0.5, 6)
+        R_d = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix()
+        ref = (rng.uniform(0.3, 0.6, 3), R_d, rng.normal(size=6), rng.normal(size=6))
+        expected = numpy_law(puma, q, dq, ref, gains, law, config)
+        got = jax_law(jnp.asarray(q), jnp.asarray(dq), tuple(jnp.asarray(a) for a in ref))
+        np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-6)
+
+
+def test_dls_damping_grows_smoothly_as_singular_value_drops():
+    config = control.LawConfig(singular_threshold=0.1, max_damping=0.2)
+    s = jnp.linspace(0.0, 0.2, 201)
+    lam2 = jax.vmap(lambda v: control.dls_damping(jnp.array([1.0, v]), config))(s)
+    assert float(lam2[0]) == pytest.approx(0.04) and float(lam2[-1]) == 0.0
+    assert np.all(np.diff(np.asarray(lam2)) <= 1e-12)
+    slope = jax.vmap(jax.grad(lambda v: control.dls_damping(jnp.array([1.0, v]), config)))(s)
+    assert np.all(np.isfinite(np.asarray(slope))) and abs(float(slope[100])) < 1e-6  # C1 at the threshold
+
+
+def test_gains_forms_and_batching():
+    g = jaximp.Gains(K=[100] * 6, B=np.diag([10.0] * 6))
+    K, B = g.matrices()
+    np.testing.assert_allclose(K, 100 * np.eye(6))
+    assert g.batch_shape == () and g.F_d.shape == (6,)
+    batched = jaximp.Gains(K=np.full((4, 6), 50.0), B=[5] * 6)
+    assert batched.batch_shape == (4,) and batched.B.shape == (4, 6) and batched.F_d.shape == (4, 6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(K=[100] * 5, B=[10] * 6), "K must be a \\(6,\\) diagonal or a \\(6, 6\\) matrix .* got shape \\(5,\\)"),
+        (dict(K=[100, 100, 100, 10, 10, -1], B=[10] * 6), "K must be positive"),
+        (dict(K=[100] * 6, B=[10, 10, 10, 1, 1, 0]), "B must be positive"),
+        (dict(K=[100] * 6, B=[10, 10, 10, 1, 1, np.nan]), "B contains NaN or inf"),
+        (dict(K=np.diag([1.0] * 5 + [-1.0]), B=[10] * 6), "K must be positive definite; smallest eigenvalue -1"),
+        (dict(K=np.triu(np.ones((6, 6))) + np.eye(6), B=[10] * 6), "K must be symmetric"),
+        (dict(K=[100] * 6, B=[10] * 6, F_d=[1, 2, 3]), "F_d must be a finite \\(6,\\) wrench"),
+        (dict(K=np.ones((3, 6)), B=np.ones((4, 6))), "incompatible batch shapes"),
+    ],
+)
+def test_gains_bad_input(kwargs, message):
+    with pytest.raises(JaximpError, match=message):
+        jaximp.Gains(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(law="pid"), "unknown law 'pid'; choose one of \\('jt', 'full'\\)"),
+        (dict(compensation="none"), "unknown compensation 'none'"),
+        (dict(max_damping=0.0), "max_damping must be positive"),
+    ],
+)
+def test_law_config_bad_input(kwargs, message):
+    with pytest.raises(JaximpError, match=message):
+        control.LawConfig(**kwargs)
