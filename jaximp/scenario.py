@@ -21,6 +21,7 @@ move is followed by a 2 s hold for the force to settle.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -49,7 +50,9 @@ class Scenario:
     wall: Wall | None = None
 
 
+@functools.cache
 def default_arm() -> Arm:
+    """The bundled PUMA 560 with motor inertia (one shared instance, so compiled runs are reused)."""
     return load_arm("puma560", armature=True)
 
 

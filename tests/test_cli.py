@@ -14,3 +14,39 @@ def test_info_reports_errors_without_traceback(capsys):
     assert main(["info", "no/such/arm.xml"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("jaximp info: error: no arm model at") and "Traceback" not in err
+
+
+def test_simulate_writes_results_metrics_and_figures(tmp_path, capsys):
+    import json
+
+    import jaximp
+
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "0.3", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "rms_position_error" in printed and "all signals agree in length" in printed
+    for name in ("result.npz", "result.mat", "metrics.json", "gains.json", "health.txt", "1-1_pose.png", "1-2_pose_error.png",
+                 "1-3_joints.png", "2-1_torques.png", "2-2_velocity.png", "2-3_gains_force.png", "3d_path.png"):
+        assert (out / name).is_file(), name
+    result = jaximp.load_result(out / "result.npz")
+    assert result.q.shape == (301, 6)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["diverged"] is False and metrics["rms_position_error"] > 0
+    # The gains file written is the format --gains reads.
+    assert main(["simulate", "--duration", "0.3", "--out", str(tmp_path / "again"), "--gains", str(out / "gains.json")]) == 0
+
+
+def test_simulate_option_errors_without_traceback(tmp_path, capsys):
+    bad = tmp_path / "gains.json"
+    bad.write_text('{"K": [1, 2, 3], "B": [1, 1, 1, 1, 1, 1]}')
+    assert main(["simulate", "--gains", str(bad), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "jaximp simulate: error: K must be a (6,) diagonal" in err and "Traceback" not in err
+    config = tmp_path / "config.toml"
+    config.write_text('law = "full"\nstiffness = 3\n')
+    assert main(["simulate", "--config", str(config)]) == 2
+    assert "unknown keys ['stiffness']" in capsys.readouterr().err
+    wrong = tmp_path / "gains2.json"
+    wrong.write_text('{"K": [1, 1, 1, 1, 1, 1], "B": [1, 1, 1, 1, 1, 1], "M": 3}')
+    assert main(["simulate", "--gains", str(wrong)]) == 2
+    assert "must hold keys K, B and optionally F_d" in capsys.readouterr().err

@@ -22,6 +22,10 @@ def mujoco_pose_jac(arm, q):
     return d.site_xpos[arm.ee_site_id].copy(), d.site_xmat[arm.ee_site_id].reshape(3, 3).copy(), np.vstack([jacp, jacr])
 
 
+def fk(arm):
+    return jaximp.jit(lambda q: kinematics.ee_pose(arm, q))
+
+
 def random_q(arm, n, seed=1):
     lo, hi = arm.joint_range.T
     return np.random.default_rng(seed).uniform(lo, hi, (n, arm.nv))
@@ -47,8 +51,8 @@ def test_jax_kinematics_match_c_mujoco(request, puma, precision):
 
 def test_gradients_of_pose_jacobian_and_orientation_error(puma, x64):
     q = jnp.asarray(random_q(puma, 1, seed=3)[0])
-    check_grads(jax.jit(lambda q: kinematics.ee_pose(puma, q)), (q,), order=1, modes=["fwd", "rev"])
-    check_grads(jax.jit(lambda q: kinematics.ee_jacobian(puma, q)), (q,), order=1, modes=["fwd", "rev"])
+    pose_and_jac = jax.jit(lambda q: (kinematics.ee_pose(puma, q), kinematics.ee_jacobian(puma, q)))
+    check_grads(pose_and_jac, (q,), order=1, modes=["fwd", "rev"])
     R0 = rotation.rpy_to_matrix(jnp.array([0.3, -0.4, 1.2]))
     err = jax.jit(lambda w: rotation.orientation_error(R0, rotation.exp(w) @ R0))
     for w in [jnp.zeros(3), jnp.array([0.2, -0.1, 0.5]), jnp.array([0.0, 0.0, 3.0])]:
@@ -68,7 +72,7 @@ def test_log_exp_round_trip_including_near_pi(x64):
     # At exactly pi, w and -w are the same rotation.
     flipped = np.linalg.norm(np.asarray(w_back + w), axis=1) < 1e-6
     assert np.all(same | (flipped & (angles > np.pi - 1e-5)))
-    g = jax.vmap(jax.jacobian(lambda w: rotation.log(rotation.exp(w))))(w)
+    g = jax.jit(jax.vmap(jax.jacobian(lambda w: rotation.log(rotation.exp(w)))))(w)
     assert np.all(np.isfinite(np.asarray(g)))
 
 
@@ -91,19 +95,19 @@ def test_ik_round_trips_fk(puma, x64):
     for _ in range(3):
         # Stay away from the wrist singularity (q5 = 0) and the joint limits.
         q = puma.home + rng.uniform(-0.4, 0.4, 6)
-        p, R = (np.asarray(a) for a in kinematics.ee_pose(puma, jnp.asarray(q)))
+        p, R = (np.asarray(a) for a in fk(puma)(jnp.asarray(q)))
         q_ik = jaximp.solve_ik(puma, p, R)
         assert np.all(q_ik >= puma.joint_range[:, 0]) and np.all(q_ik <= puma.joint_range[:, 1])
-        p2, R2 = kinematics.ee_pose(puma, jnp.asarray(q_ik))
+        p2, R2 = fk(puma)(jnp.asarray(q_ik))
         assert np.max(np.abs(np.asarray(p2) - p)) < 1e-6
         assert np.max(np.abs(np.asarray(rotation.orientation_error(R, R2)))) < 1e-6
 
 
 def test_ik_accepts_a_pose_vector_in_float32(puma):
-    p, R = kinematics.ee_pose(puma, jnp.asarray(puma.home + 0.1))
+    p, R = fk(puma)(jnp.asarray(puma.home + 0.1))
     pose = np.concatenate([np.asarray(p), np.asarray(rotation.matrix_to_rpy(R))])
     q = jaximp.solve_ik(puma, pose)
-    p2, _ = kinematics.ee_pose(puma, jnp.asarray(q))
+    p2, _ = fk(puma)(jnp.asarray(q))
     np.testing.assert_allclose(p2, p, atol=5e-5)
 
 

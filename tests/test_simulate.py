@@ -1,6 +1,9 @@
 """The closed loop: against C MuJoCo, force signs and frames, passivity, the default scenarios,
 divergence, batching and gradients, files."""
 
+import shutil
+import subprocess
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -203,3 +206,18 @@ def test_unreachable_start_pose_is_reported(arm):
     ref = jaximp.quintic([2.0, 0, 0.5, 0, 0, 0], [2.2, 0, 0.5, 0, 0, 0], 0.1, 1e-3)
     with pytest.raises(jaximp.UnreachablePoseError, match="not reachable"):
         jaximp.simulate(arm, ref, jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT))
+
+
+@pytest.mark.skipif(shutil.which("octave") is None, reason="GNU Octave is not installed")
+def test_mat_file_loads_in_octave(arm, q_start, tmp_path):
+    r = jaximp.simulate(arm, short_ref(), jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT), q0=q_start).numpy()
+    path = r.save(tmp_path / "run.mat")
+    script = (
+        f"load('{path}'); printf('%d %d|%d %d|%d %d|%d %d|%d %d|%d %d|%s|%.9g\\n', size(time), size(q), size(dq), "
+        "size(ddq), size(x), size(F_ext), format, q(end, 2));"
+    )
+    out = subprocess.run(["octave", "--no-gui", "--quiet", "--eval", script], capture_output=True, text=True, timeout=120)
+    line = [s for s in out.stdout.splitlines() if "|" in s][0]
+    sizes, fmt, q_last = line.rsplit("|", 2)[0], line.split("|")[-2], float(line.split("|")[-1])
+    assert sizes == "301 1|301 6|301 6|301 6|301 6|301 6"
+    assert fmt == "jaximp-result" and q_last == pytest.approx(float(r.q[-1, 1]), rel=1e-6)
