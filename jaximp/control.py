@@ -46,7 +46,8 @@ class Gains:
     Attributes:
       K: stiffness, ``(6,)`` diagonal or ``(6, 6)`` symmetric positive definite; translational
         rows in N/m, rotational in N m/rad. A leading batch axis ``(B, 6)`` / ``(B, 6, 6)`` holds B
-        settings (for :func:`jaximp.sweep`).
+        settings (for :func:`jaximp.sweep`); a ``(6, 6)`` array is always one matrix, so batch six
+        diagonal settings as ``(6, 6, 6)`` matrices (as :mod:`jaximp.sampling` does).
       B: damping, same shapes (N s/m, N m s/rad).
       F_d: desired contact wrench ``(6,)`` (N, N m), default zero; ``(B, 6)`` when batched.
 

@@ -1,0 +1,42 @@
+"""Using every CPU core: JAX runs a jitted CPU program on one core unless the host is split into
+several JAX devices, which must be decided before JAX starts its backend.
+
+Importing jaximp changes nothing; :func:`use_cpu_cores` is the one opt-in call (the CLI makes it
+for you). jaximp's sweeps then shard their batch across ``jax.devices()``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+
+from jaximp.errors import JaximpError
+
+
+def use_cpu_cores(n: int | None = None) -> int:
+    """Split the CPU into ``n`` JAX devices (default: the cores this process may use).
+
+    Call it right after ``import jax``/``import jaximp``, before any JAX computation.
+
+    Returns:
+      the number of CPU devices now configured.
+
+    Raises:
+      JaximpError: JAX has already started (it is too late: restart the kernel or process and call
+      this first), or ``n`` is not a positive integer.
+    """
+    if n is None:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if not (isinstance(n, int) and n >= 1):
+        raise JaximpError(f"n must be a positive number of devices, got {n!r}")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError as exc:
+        have = len(jax.devices("cpu"))
+        raise JaximpError(
+            f"too late to split the CPU into {n} devices: JAX has already started with {have}. Call "
+            "jaximp.use_cpu_cores() right after importing jax, before any computation (restart the "
+            "kernel in a notebook)."
+        ) from exc
+    return n

@@ -1,0 +1,290 @@
+"""``sweep``: many gain settings (and per-setting scenarios) in one jitted, vmapped call per chunk,
+sharded across all JAX devices, returning a table of metrics per setting.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import io
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from jaximp import compile as _compile
+from jaximp import metrics as _metrics
+from jaximp import rollout
+from jaximp.arm import Arm
+from jaximp.control import Gains
+from jaximp.errors import JaximpError, ResultFileError
+from jaximp.result import _atomic
+from jaximp.simulate import cast_gains, make_config, prepare_inputs, sim_arm_and_model
+from jaximp.trajectory import Reference
+
+DEFAULT_METRICS = (
+    "rms_position_error",
+    "rms_orientation_error",
+    "max_position_error",
+    "final_position_error",
+    "overshoot",
+    "settling_time",
+    "peak_torque",
+    "rms_torque",
+    "saturation_fraction",
+)
+SCENARIO_AXES = ("q0", "dq0", "f_ext")
+# Upper bound on the floats a step keeps per setting when whole trajectories are stacked.
+_FLOATS_PER_STEP = 90
+FORMAT = "jaximp-sweep"
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """Per-setting outcome of a sweep.
+
+    Attributes:
+      gains: the batched :class:`jaximp.Gains` that were run (leading axis ``B``).
+      metrics: ``{name: (B,)}`` metric values (see :mod:`jaximp.metrics`).
+      diverged: ``(B,)`` bool; diverged_step: ``(B,)`` int, -1 where the run did not diverge.
+      trajectories: with ``keep="trajectories"``, a batched :class:`jaximp.Result` sampled every
+        ``stride`` steps; otherwise None.
+      wall_time: seconds spent running (compile included).
+    """
+
+    gains: Gains
+    metrics: dict
+    diverged: np.ndarray
+    diverged_step: np.ndarray
+    trajectories: object = None
+    wall_time: float = 0.0
+
+    def __len__(self) -> int:
+        return len(self.diverged)
+
+    def best(self, metric: str = "rms_position_error") -> int:
+        """Index of the non-diverged setting with the smallest ``metric``."""
+        values = np.where(self.diverged, np.inf, self.metrics[metric])
+        if not np.isfinite(values).any():
+            raise JaximpError("every setting diverged: no best setting")
+        return int(np.argmin(values))
+
+    def columns(self) -> dict:
+        """The table as ``{column: (B,) array}``: diagonal K and B, F_d, metrics, divergence."""
+        K, B = (np.asarray(m) for m in self.gains.matrices())
+        cols = {}
+        for i in range(6):
+            cols[f"K{i}"] = K[:, i, i]
+        for i in range(6):
+            cols[f"B{i}"] = B[:, i, i]
+        for i in range(6):
+            cols[f"F_d{i}"] = np.asarray(self.gains.F_d)[:, i]
+        cols.update({k: np.asarray(v) for k, v in self.metrics.items()})
+        cols["diverged"] = np.asarray(self.diverged)
+        cols["diverged_step"] = np.asarray(self.diverged_step)
+        return cols
+
+    def save(self, path) -> Path:
+        """Write the table to ``.csv`` or ``.npz`` (with the full gains), atomically."""
+        path = Path(path)
+        if path.suffix == ".csv":
+            cols = self.columns()
+            buf = io.StringIO()
+            writer = csv.writer(buf)
+            writer.writerow(cols)
+            for row in zip(*cols.values()):
+                writer.writerow([int(v) if isinstance(v, (bool, np.bool_)) else v for v in row])
+            _atomic(path, lambda f: f.write(buf.getvalue().encode()))
+        elif path.suffix == ".npz":
+            arrays = {f"metric_{k}": np.asarray(v) for k, v in self.metrics.items()}
+            arrays.update(
+                K=np.asarray(self.gains.K), B=np.asarray(self.gains.B), F_d=np.asarray(self.gains.F_d),
+                diverged=np.asarray(self.diverged), diverged_step=np.asarray(self.diverged_step),
+                format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION),
+            )
+            _atomic(path, lambda f: np.savez(f, **arrays))
+        else:
+            raise JaximpError(f"cannot save a sweep as {path.suffix!r}; use .csv or .npz")
+        return path
+
+
+def load_sweep(path) -> SweepResult:
+    """Read a sweep saved as ``.npz`` by :meth:`SweepResult.save`."""
+    path = Path(path)
+    if not path.is_file():
+        raise ResultFileError(f"no sweep file at {str(path)!r}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise ResultFileError(f"{path} is truncated or not a readable .npz file: {exc}") from exc
+    if str(data.get("format", "")) != FORMAT:
+        raise ResultFileError(f"{path} is not a jaximp sweep (no format tag {FORMAT!r})")
+    if int(data["format_version"]) != FORMAT_VERSION:
+        raise ResultFileError(f"{path} has sweep format version {int(data['format_version'])}; this jaximp reads {FORMAT_VERSION}")
+    metrics = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
+    return SweepResult(Gains(K=data["K"], B=data["B"], F_d=data["F_d"]), metrics, data["diverged"], data["diverged_step"])
+
+
+def bytes_per_setting(T: int, nv: int, itemsize: int) -> int:
+    """Upper estimate of the memory one rollout of ``T`` steps needs inside a vmapped sweep."""
+    return int(T * (_FLOATS_PER_STEP + 4 * nv) * itemsize)
+
+
+def _per_setting(sim_arm, m, config, names, keep, stride, F_d_metric, reference, gains, q0, dq0, f_ext):
+    r = rollout.rollout(sim_arm, m, config, reference, gains, q0, dq0, f_ext)
+    out = {name: _metrics.ALL[name](r) for name in names}
+    if F_d_metric:
+        out["contact_force_rms_error"] = _metrics.contact_force_rms_error(r, gains.F_d)
+    out["diverged"] = r.diverged
+    out["diverged_step"] = r.diverged_step
+    if keep == "trajectories":
+        out["trajectories"] = jax.tree_util.tree_map(lambda a: a[::stride] if a.ndim and a.shape[0] == r.time.shape[0] else a, r)
+    return out
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride: int, F_d_metric: bool, axes: tuple, n_devices: int, x64: bool):
+    del x64  # cache key
+    sim_arm, m = sim_arm_and_model(arm, dt, config.wall)
+    per = functools.partial(_per_setting, sim_arm, m, config, names, keep, stride, F_d_metric)
+    in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES)
+    batched = jax.vmap(per, in_axes=in_axes)
+    if n_devices > 1:
+        mesh = Mesh(np.array(jax.devices()[:n_devices]), ("batch",))
+        specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
+        # The scan carry mixes batched and unbatched values; skip the varying-axes check.
+        batched = jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
+    return _compile.jit(batched)
+
+
+def sweep(
+    arm: Arm,
+    reference: Reference,
+    gains: Gains,
+    *,
+    q0=None,
+    dq0=None,
+    law: str = "jt",
+    scene=None,
+    f_ext=None,
+    actuator=None,
+    law_config=None,
+    dt: float | None = None,
+    in_axes: Sequence[str] = (),
+    chunk: int | None = None,
+    memory_budget: float = 4e9,
+    metrics: Sequence[str] = DEFAULT_METRICS,
+    keep: str = "metrics",
+    stride: int = 10,
+    devices: int | None = None,
+    progress: bool | None = None,
+    max_speed: float = 100.0,
+) -> SweepResult:
+    """Run every setting of a batched ``gains`` (leading axis ``B``) and tabulate metrics.
+
+    Args:
+      arm, reference, law, scene, actuator, law_config, dt, max_speed: as in :func:`jaximp.simulate`.
+      gains: batched :class:`jaximp.Gains`, ``K (B, 6)`` or ``(B, 6, 6)`` (see :mod:`jaximp.sampling`).
+      q0, dq0: ``(nv,)`` shared, or ``(B, nv)`` per setting when named in ``in_axes``. Default q0:
+        inverse kinematics of the first reference pose.
+      f_ext: ``(T, 6)`` shared, or ``(B, T, 6)`` per setting when ``"f_ext"`` is in ``in_axes``.
+      in_axes: which of ``"q0"``, ``"dq0"``, ``"f_ext"`` carry a leading batch axis.
+      chunk: settings per compiled call; default from ``memory_budget`` (bytes), rounded to a
+        multiple of the device count. Every chunk has the same size (the last is padded), so the
+        program compiles once.
+      metrics: names from :data:`jaximp.metrics.ALL`.
+      keep: ``"metrics"``, or ``"trajectories"`` to also return every ``stride``-th sample.
+      devices: how many of ``jax.devices()`` to shard across (default all).
+      progress: a progress line per chunk on stderr (default: when stderr is a terminal).
+
+    Returns:
+      a :class:`SweepResult`.
+
+    Example:
+      >>> table = sweep(arm, ref, jaximp.sampling.scaled_grid(K0, B0, np.logspace(-1, 1, 64), np.logspace(-1, 1, 64)))
+    """
+    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed)
+    if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:
+        raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling")
+    n = gains.batch_shape[0]
+    unknown = set(in_axes) - set(SCENARIO_AXES)
+    if unknown:
+        raise JaximpError(f"in_axes may name {SCENARIO_AXES}, got unknown {sorted(unknown)}")
+    unknown = set(metrics) - set(_metrics.ALL)
+    if unknown:
+        raise JaximpError(f"unknown metrics {sorted(unknown)}; available: {sorted(_metrics.ALL)}")
+    if keep not in ("metrics", "trajectories"):
+        raise JaximpError(f"keep must be 'metrics' or 'trajectories', got {keep!r}")
+    if not (isinstance(stride, int) and stride >= 1):
+        raise JaximpError(f"stride must be a positive integer, got {stride!r}")
+    batched = {"q0": q0, "dq0": dq0, "f_ext": f_ext}
+    for name in in_axes:
+        value = np.asarray(batched[name], dtype=float) if batched[name] is not None else None
+        if value is None or value.shape[0] != n:
+            raise JaximpError(f"{name} is named in in_axes, so it needs a leading axis of {n} settings; got {None if value is None else value.shape}")
+    # Check one setting's inputs with simulate's own validation (shapes, limits, IK).
+    first = {k: (np.asarray(v)[0] if k in in_axes else v) for k, v in batched.items()}
+    ref, q0_1, dq0_1, f_1, dt = prepare_inputs(arm, reference, first["q0"], first["dq0"], first["f_ext"], dt)
+    dtype = q0_1.dtype
+    shared = {"q0": q0_1, "dq0": dq0_1, "f_ext": f_1}
+    per_setting_inputs = {}
+    for name in SCENARIO_AXES:
+        if name in in_axes:
+            arr = np.asarray(batched[name], dtype=float)
+            if arr.shape[1:] != shared[name].shape or not np.all(np.isfinite(arr)):
+                raise JaximpError(f"{name} per setting must have shape ({n}, {', '.join(map(str, shared[name].shape))}) and be finite, got {arr.shape}")
+            if name == "q0":
+                lo, hi = arm.joint_range.T
+                bad = np.flatnonzero(np.any((arr < lo - 1e-9) | (arr > hi + 1e-9), axis=1))
+                if bad.size:
+                    raise JaximpError(f"q0 of settings {bad[:10].tolist()} is outside the joint limits")
+            per_setting_inputs[name] = arr
+
+    n_dev = len(jax.devices()) if devices is None else int(devices)
+    if not 1 <= n_dev <= len(jax.devices()):
+        raise JaximpError(f"devices must be between 1 and {len(jax.devices())}, got {devices!r}")
+    T = len(reference)
+    per_bytes = bytes_per_setting(T, arm.nv, jnp.dtype(dtype).itemsize)
+    if chunk is None:
+        chunk = max(1, int(memory_budget // per_bytes))
+    chunk = int(min(chunk, n))
+    chunk = max(n_dev, (chunk // n_dev) * n_dev)
+    if progress is None:
+        progress = sys.stderr.isatty()
+    log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    log(f"sweep: {n} settings, {T} steps, ~{per_bytes / 1e6:.1f} MB per setting -> chunks of {chunk} on {n_dev} device(s)")
+
+    names = tuple(metrics)
+    F_d_metric = config.wall is not None
+    fn = _compiled_chunk(arm, dt, config, names, keep, stride, F_d_metric, tuple(sorted(in_axes)), n_dev, bool(jax.config.jax_enable_x64))
+    gains_np = jax.tree_util.tree_map(np.asarray, gains)
+    outputs = []
+    start = time.perf_counter()
+    for lo in range(0, n, chunk):
+        idx = np.arange(lo, lo + chunk)
+        idx = np.where(idx < n, idx, lo)  # pad the last chunk with copies of its first setting
+        g = cast_gains(jax.tree_util.tree_map(lambda a: a[idx], gains_np))
+        args = [ref, g] + [jnp.asarray(per_setting_inputs[k][idx], dtype) if k in in_axes else shared[k] for k in SCENARIO_AXES]
+        out = jax.tree_util.tree_map(np.asarray, fn(*args))
+        valid = min(chunk, n - lo)
+        outputs.append(jax.tree_util.tree_map(lambda a: a[:valid], out))
+        log(f"sweep: {min(lo + chunk, n)}/{n} settings, {time.perf_counter() - start:.1f} s")
+    wall = time.perf_counter() - start
+    merged = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *outputs)
+    table = {k: merged[k] for k in merged if k not in ("diverged", "diverged_step", "trajectories")}
+    return SweepResult(
+        gains=gains_np,
+        metrics=table,
+        diverged=merged["diverged"],
+        diverged_step=merged["diverged_step"],
+        trajectories=merged.get("trajectories"),
+        wall_time=wall,
+    )

@@ -1,0 +1,174 @@
+"""Sweeps: equal to single runs, chunking and sharding invariant, unstable settings flagged, files,
+and a guard against the XLA fusion slowdown of vmapped steps."""
+
+import subprocess
+import sys
+import textwrap
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaximp
+from jaximp import JaximpError, metrics, rollout, sampling, scenario
+from jaximp.simulate import cast_gains, sim_arm_and_model
+from jaximp.sweep import load_sweep, sweep
+
+DURATION = 0.3
+
+
+@pytest.fixture(scope="session")
+def arm():
+    return scenario.default_arm()
+
+
+@pytest.fixture(scope="session")
+def setup(arm):
+    ref = jaximp.quintic(scenario.START, scenario.END, DURATION, 1e-3)
+    q0 = jaximp.solve_ik(arm, scenario.START)
+    gains = sampling.scaled_grid(scenario.K_DEFAULT, scenario.B_DEFAULT, [0.3, 1.0, 3.0], [0.5, 2.0])
+    return ref, q0, gains
+
+
+def test_swept_setting_equals_simulate_and_chunking_is_invariant(arm, setup):
+    ref, q0, gains = setup
+    whole = sweep(arm, ref, gains, q0=q0, chunk=6)
+    chunked = sweep(arm, ref, gains, q0=q0, chunk=4)  # 4 + 2 padded
+    for name in whole.metrics:
+        np.testing.assert_allclose(whole.metrics[name], chunked.metrics[name], rtol=1e-6, atol=1e-9)
+    for i in (0, 5):
+        alone = jaximp.simulate(arm, ref, jaximp.Gains(K=gains.K[i], B=gains.B[i]), q0=q0)
+        np.testing.assert_allclose(whole.metrics["rms_position_error"][i], metrics.rms_position_error(alone), rtol=1e-5)
+        np.testing.assert_allclose(whole.metrics["peak_torque"][i], metrics.peak_torque(alone), rtol=1e-5)
+    assert whole.best() == int(np.argmin(whole.metrics["rms_position_error"]))
+
+
+def test_unstable_and_absurd_gains_are_flagged_and_the_rest_unchanged(arm, setup):
+    ref, q0, _ = setup
+    K = np.array([scenario.K_DEFAULT, [1e9] * 6, scenario.K_DEFAULT, scenario.K_DEFAULT])
+    B = np.array([scenario.B_DEFAULT, scenario.B_DEFAULT, [1e-9] * 6, [1e6] * 6])
+    res = sweep(arm, ref, jaximp.Gains(K=K, B=B), q0=q0, actuator=jaximp.Actuator(saturation=None), chunk=4)
+    assert res.diverged.tolist() == [False, True, False, True]
+    assert np.all(res.diverged_step[[1, 3]] >= 0) and np.all(res.diverged_step[[0, 2]] == -1)
+    for v in res.metrics.values():
+        assert np.all(np.isfinite(v))
+    alone = sweep(arm, ref, jaximp.Gains(K=K[:1].repeat(4, 0), B=B[:1].repeat(4, 0)), q0=q0, actuator=jaximp.Actuator(saturation=None), chunk=4)
+    np.testing.assert_array_equal(res.metrics["rms_position_error"][0], alone.metrics["rms_position_error"][0])
+
+
+def test_per_setting_scenarios_and_trajectories(arm, setup):
+    ref, q0, gains = setup
+    T = len(ref)
+    f_ext = np.zeros((6, T, 6))
+    f_ext[3, :, 2] = -20.0  # push one setting down
+    res = sweep(arm, ref, gains, q0=np.tile(q0, (6, 1)), f_ext=f_ext, in_axes=("q0", "f_ext"), keep="trajectories", stride=10, chunk=6)
+    assert res.trajectories.q.shape == (6, (T + 9) // 10, 6)
+    np.testing.assert_allclose(res.trajectories.F_ext[3, :, 2], -20.0)
+    plain = sweep(arm, ref, gains, q0=q0, chunk=6)
+    assert res.metrics["rms_position_error"][3] > plain.metrics["rms_position_error"][3]
+    np.testing.assert_allclose(res.metrics["rms_position_error"][2], plain.metrics["rms_position_error"][2], rtol=1e-6)
+
+
+def test_save_csv_and_npz(arm, setup, tmp_path):
+    ref, q0, gains = setup
+    res = sweep(arm, ref, gains, q0=q0, chunk=6)
+    res.save(tmp_path / "t.csv")
+    lines = (tmp_path / "t.csv").read_text().splitlines()
+    assert lines[0].startswith("K0,K1,") and "rms_position_error" in lines[0] and len(lines) == 7
+    back = load_sweep(res.save(tmp_path / "t.npz"))
+    np.testing.assert_array_equal(back.metrics["overshoot"], res.metrics["overshoot"])
+    np.testing.assert_array_equal(back.gains.K, res.gains.K)
+    with pytest.raises(jaximp.ResultFileError, match="is not a jaximp sweep"):
+        np.savez(tmp_path / "other.npz", a=1)
+        load_sweep(tmp_path / "other.npz")
+
+
+def test_sampling_helpers():
+    g = sampling.latin_hypercube(10, (1, 1000), (0.1, 100), seed=1)
+    K = np.diagonal(g.K, axis1=1, axis2=2)
+    assert g.K.shape == (10, 6, 6) and np.all((K >= 1) & (K <= 1000))
+    # Each of the 10 strata of the log range is hit exactly once per axis.
+    strata = np.floor(np.log(K / 1) / np.log(1000) * 10).astype(int)
+    assert all(sorted(strata[:, i]) == list(range(10)) for i in range(6))
+    r = sampling.random(5, (1, 10), (1, 10), seed=0)
+    assert r.B.shape == (5, 6, 6)
+    z = sampling.damping_ratio_grid(scenario.K_DEFAULT, [1.0, 4.0], [0.5, 1.0], mass=[2.0] * 6)
+    np.testing.assert_allclose(np.diag(z.B[1]), 2 * 1.0 * np.sqrt(np.array(scenario.K_DEFAULT) * 2.0))
+    with pytest.raises(JaximpError, match="K_range must be a positive"):
+        sampling.random(3, (-1, 10), (1, 2))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(gains=jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT)), "one leading batch axis"),
+        (dict(in_axes=("payload",)), "in_axes may name"),
+        (dict(metrics=("rms_error",)), "unknown metrics \\['rms_error'\\]"),
+        (dict(in_axes=("f_ext",)), "f_ext is named in in_axes, so it needs a leading axis of 6"),
+        (dict(keep="all"), "keep must be 'metrics' or 'trajectories'"),
+    ],
+)
+def test_sweep_bad_input(arm, setup, kwargs, message):
+    ref, q0, gains = setup
+    gains = kwargs.pop("gains", gains)
+    with pytest.raises(JaximpError, match=message):
+        sweep(arm, ref, gains, q0=q0, **kwargs)
+
+
+def test_vmapped_step_cost_scales_with_batch(arm, setup):
+    """Regression guard for XLA CPU fusion blow-ups. Measured here: with jaximp's compiler options
+    a vmapped control step costs 0.12x per setting at B=64 what it costs at B=1; compiled with
+    plain jax.jit (fusion emitters on) every setting costs 7x more and batching gains nothing
+    (1.16x). Batching must at least halve the per-setting cost."""
+    ref, q0, _ = setup
+    sim_arm, m = sim_arm_and_model(arm, 1e-3, None)
+    config = rollout.SimConfig()
+    gains = cast_gains(jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT))
+    S = jnp.asarray(arm.dof_to_ctrl(), jnp.float32)
+    rest = jnp.asarray(arm.home, jnp.float32)
+    sample = (jnp.asarray(ref.position[0], jnp.float32), jnp.asarray(ref.rotation[0], jnp.float32), jnp.zeros(6), jnp.zeros(6))
+
+    def one(q):
+        carry = rollout.initial_carry(m, config, arm.nv, q, jnp.zeros(6))
+        return rollout.step(sim_arm, m, config, S, jax.random.PRNGKey(0), rest, gains, carry, (0, sample, jnp.zeros(6)))[0].d.qvel
+
+    def per_setting_seconds(B):
+        fn = jaximp.jit(jax.vmap(one))
+        qs = jnp.tile(jnp.asarray(q0, jnp.float32), (B, 1))
+        jax.block_until_ready(fn(qs))
+        best = np.inf
+        for _ in range(20):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(qs))
+            best = min(best, time.perf_counter() - t)
+        return best / B
+
+    assert per_setting_seconds(64) < 0.5 * per_setting_seconds(1)
+
+
+def test_sharded_sweep_equals_unsharded(tmp_path):
+    """Two host devices in a fresh process (the device count is fixed when JAX starts)."""
+    script = textwrap.dedent(
+        """
+        import jax
+        jax.config.update("jax_num_cpu_devices", 2)
+        import numpy as np
+        import jaximp
+        from jaximp import sampling, scenario
+        from jaximp.sweep import sweep
+        assert len(jax.devices()) == 2
+        arm = scenario.default_arm()
+        ref = jaximp.quintic(scenario.START, scenario.END, 0.2, 1e-3)
+        q0 = jaximp.solve_ik(arm, scenario.START)
+        g = sampling.scaled_grid(scenario.K_DEFAULT, scenario.B_DEFAULT, [0.3, 1.0, 3.0], [0.5, 2.0])
+        a = sweep(arm, ref, g, q0=q0, devices=2, chunk=6)
+        b = sweep(arm, ref, g, q0=q0, devices=1, chunk=6)
+        for k in a.metrics:
+            np.testing.assert_allclose(a.metrics[k], b.metrics[k], rtol=1e-6, atol=1e-9)
+        print("SHARDED_OK")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert "SHARDED_OK" in out.stdout, out.stderr[-3000:]
