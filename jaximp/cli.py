@@ -76,7 +76,6 @@ def _simulate(args) -> int:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    import numpy as np
 
     from jaximp import actuator, external, health_check, metrics, plots, scenario
     from jaximp.arm import load_arm

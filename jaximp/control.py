@@ -61,7 +61,10 @@ class Gains:
 
     def __post_init__(self):
         if not (_is_concrete(self.K) and _is_concrete(self.B)):
-            return  # built from traced values (e.g. a tuning parameterisation): checked by construction
+            # Built from traced values (e.g. a tuning parameterisation): valid by construction.
+            if self.F_d is None:
+                object.__setattr__(self, "F_d", jnp.zeros(_batch(self.K) + (6,), self.K.dtype))
+            return
         K = _gain_array(self.K, "K")
         B = _gain_array(self.B, "B")
         F_d = np.zeros(6) if self.F_d is None else np.asarray(self.F_d, dtype=float)
@@ -200,8 +203,10 @@ def impedance_wrench(gains: Gains, e, de):
 
 def dls_damping(singular_values, config: LawConfig):
     """Damping ``lambda^2`` of damped least squares: zero while the smallest singular value is above
-    the threshold, growing smoothly (C1) to ``max_damping^2`` as it goes to zero."""
-    ratio = jnp.clip(singular_values[-1] / config.singular_threshold, 0.0, 1.0)
+    the threshold, growing smoothly (C1) to ``max_damping^2`` as it goes to zero. An arm with fewer
+    than 6 joints has zero singular values in the 6-D task: full damping."""
+    s_min = singular_values[-1] if singular_values.shape[0] >= 6 else jnp.zeros((), singular_values.dtype)
+    ratio = jnp.clip(s_min / config.singular_threshold, 0.0, 1.0)
     return config.max_damping**2 * (1.0 - ratio**2) ** 2
 
 

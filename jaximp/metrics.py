@@ -6,6 +6,7 @@ scalar. Position errors are in m, orientation errors in rad, torques in N m.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from jaximp.result import Result
@@ -79,6 +80,15 @@ def saturation_fraction(r: Result, margin: float = 1e-6):
     return jnp.mean(jnp.abs(r.tau) >= r.tau_limit * (1 - margin))
 
 
+def torque_limit_penalty(r: Result, softness: float = 0.02):
+    """Mean over samples of ``softplus((|tau| - limit) / (softness limit))^2``: about zero inside the
+    limits, quadratic beyond. Joints without a finite limit contribute nothing."""
+    finite = jnp.isfinite(r.tau_limit)
+    limit = jnp.where(finite, r.tau_limit, 1.0)
+    excess = jax.nn.softplus((jnp.abs(r.tau) - limit) / (softness * limit))
+    return jnp.mean(jnp.where(finite, excess, 0.0) ** 2)
+
+
 def contact_force_rms_error(r: Result, F_d):
     """RMS of ``F_ext + F_d`` over the run (N): at rest in contact the environment pushes back with
     ``-F_d`` (the arm presses with ``F_d``). ``F_d`` is ``(6,)``; only the force part is compared."""
@@ -98,6 +108,7 @@ ALL = {
     "peak_torque": peak_torque,
     "rms_torque": rms_torque,
     "saturation_fraction": saturation_fraction,
+    "torque_limit_penalty": torque_limit_penalty,
 }
 
 

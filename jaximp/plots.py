@@ -174,6 +174,61 @@ def path_3d(result, arrow_every: int = 250):
     return fig
 
 
+def loss_curve(tuned):
+    """Tuning loss per step (log scale) and the gradient norm."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.semilogy(np.arange(1, tuned.steps + 1), tuned.loss_history, label="loss")
+    ax.semilogy(np.arange(1, tuned.steps + 1), np.minimum.accumulate(tuned.loss_history), "--", label="best so far")
+    ax2 = ax.twinx()
+    ax2.semilogy(np.arange(1, tuned.steps + 1), tuned.grad_norm_history, color="0.6", lw=0.8, label="|gradient|")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax2.set_ylabel("gradient norm")
+    ax.set_title("Gain tuning: loss per step")
+    ax.legend(loc="upper right")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def gain_history(tuned):
+    """Diagonal K and B per tuning step."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    names = ["x", "y", "z", "rx", "ry", "rz"]
+    for ax, hist, title in ((axes[0], tuned.K_history, "stiffness K (N/m, N m/rad)"), (axes[1], tuned.B_history, "damping B (N s/m, N m s/rad)")):
+        for i in range(6):
+            ax.semilogy(np.arange(1, tuned.steps + 1), hist[:, i], label=names[i])
+        ax.set_title(title)
+        ax.set_xlabel("step")
+        ax.grid(True, alpha=0.3)
+        ax.legend(ncol=2, fontsize=8)
+    fig.suptitle("Gain trajectories during tuning")
+    fig.tight_layout()
+    return fig
+
+
+def before_after(before, after):
+    """Position error norm and joint torques with the initial and the tuned gains."""
+    b, a = _np(before), _np(after)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    axes[0].semilogy(b.time, 1e3 * np.linalg.norm(b.e[:, :3], axis=1) + 1e-9, label="before")
+    axes[0].semilogy(a.time, 1e3 * np.linalg.norm(a.e[:, :3], axis=1) + 1e-9, label="after")
+    axes[0].set_ylabel("|position error| (mm)")
+    axes[0].legend()
+    for j in range(a.tau.shape[1]):
+        axes[1].plot(a.time, a.tau[:, j] / a.tau_limit[j], label=f"tau{j + 1}")
+    axes[1].axhline(1, color="r", ls="--", lw=0.8)
+    axes[1].axhline(-1, color="r", ls="--", lw=0.8)
+    axes[1].set_ylabel("tuned torque / limit")
+    axes[1].set_xlabel("time (s)")
+    axes[1].legend(ncol=6, fontsize=8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("Tracking before and after tuning")
+    fig.tight_layout()
+    return fig
+
+
 def save_standard_figures(result, gains, out_dir) -> list[Path]:
     """Write the six figures and the 3D path as PNGs into ``out_dir``; returns the paths."""
     out = Path(out_dir)

@@ -45,8 +45,8 @@ class SimConfig:
 
 def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
     """Copy of the arm's model set up for the loop: step ``dt``, Euler, no control clamping (the
-    actuator block saturates), and no contact or joint-limit constraints when there is no scene,
-    so MJX skips collision and the solver."""
+    actuator block saturates); without a scene no contact or joint-limit constraints, so MJX
+    skips collision and the solver; with one, a single Newton iteration per step."""
     m = arm.mj_model.__copy__()
     m.opt.timestep = dt
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
@@ -54,6 +54,12 @@ def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
     m.opt.disableflags |= flags.mjDSBL_CLAMPCTRL
     if not has_contact:
         m.opt.disableflags |= flags.mjDSBL_CONTACT | flags.mjDSBL_LIMIT | flags.mjDSBL_EQUALITY
+    else:
+        # One Newton iteration (warm-started) solves a single soft contact, and MJX then skips its
+        # while_loop, which reverse mode cannot differentiate.
+        m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+        m.opt.iterations = 1
+        m.opt.ls_iterations = 8
     return m
 
 
@@ -139,7 +145,10 @@ def step(arm: Arm, m: mjx.Model, config: SimConfig, S, key, rest, gains: control
     return Carry(new_d, buffer, alive, diverged_step), sample
 
 
-def rollout(arm: Arm, m: mjx.Model, config: SimConfig, reference, gains: control.Gains, q0, dq0, f_ext, *, checkpoint: bool = False) -> Result:
+def rollout(
+    arm: Arm, m: mjx.Model, config: SimConfig, reference, gains: control.Gains, q0, dq0, f_ext, *,
+    checkpoint: bool = False, truncation: int | None = None,
+) -> Result:
     """Closed-loop run over all reference samples. Pure: jit/vmap/grad it as you like.
 
     Args:
@@ -149,6 +158,8 @@ def rollout(arm: Arm, m: mjx.Model, config: SimConfig, reference, gains: control
       gains: unbatched :class:`jaximp.control.Gains`.
       q0, dq0: ``(nv,)`` initial state. f_ext: ``(T, 6)`` applied external wrench.
       checkpoint: rematerialise each step in reverse mode (bounded memory for long gradients).
+      truncation: cut the gradient through the state every ``truncation`` steps (truncated
+        backpropagation through time); the forward run is unchanged.
 
     Returns:
       a :class:`jaximp.result.Result`.
@@ -160,6 +171,9 @@ def rollout(arm: Arm, m: mjx.Model, config: SimConfig, reference, gains: control
     key = jax.random.PRNGKey(config.actuator.seed)
 
     def body(c, inputs):
+        if truncation:
+            cut = inputs[0] % truncation == 0
+            c = jax.tree_util.tree_map(lambda x: jnp.where(cut, jax.lax.stop_gradient(x), x), c)
         return step(arm, m, config, S, key, rest, gains, c, inputs)
 
     if checkpoint:

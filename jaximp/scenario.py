@@ -42,12 +42,15 @@ WALL_SETTLE = 2.0
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
-    """Everything a run needs besides the law: arm, reference, gains, optional wall and q0."""
+    """Everything a run needs besides the law: arm, reference, gains, and optionally a wall, the
+    initial joints ``q0 (nv,)`` (default: inverse kinematics) and an applied ``f_ext (T, 6)``."""
 
     arm: Arm
     reference: Reference
     gains: Gains
     wall: Wall | None = None
+    q0: np.ndarray | None = None
+    f_ext: np.ndarray | None = None
 
 
 @functools.cache

@@ -1,0 +1,63 @@
+"""Tuning objectives: weighted sums of normalised, differentiable terms of a run.
+
+Terms (each dimensionless): ``position`` RMS position error / 1 mm; ``orientation`` RMS
+orientation error / 1 deg; ``effort`` RMS of tau / tau_limit; ``torque_limit`` a smooth penalty on
+torque beyond the motor limits; ``contact_force`` RMS of (F_ext + F_d) / 1 N; ``final_pose`` final
+position error / 1 mm. A diverged run adds ``divergence`` (a constant: finite loss, finite
+gradient from the frozen trajectory).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from jaximp import metrics
+from jaximp.errors import JaximpError
+from jaximp.result import Result
+
+MM = 1e-3
+DEG = jnp.pi / 180
+
+
+def effort(r: Result):
+    finite = jnp.isfinite(r.tau_limit)
+    limit = jnp.where(finite, r.tau_limit, 1.0)
+    return jnp.sqrt(jnp.mean(jnp.where(finite, r.tau / limit, 0.0) ** 2))
+
+
+@dataclasses.dataclass(frozen=True)
+class Objective:
+    """Weights of the terms (see the module docstring); static, hashable."""
+
+    position: float = 1.0
+    orientation: float = 0.0
+    effort: float = 0.0
+    torque_limit: float = 0.0
+    contact_force: float = 0.0
+    final_pose: float = 0.0
+    divergence: float = 1e4
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise JaximpError(f"objective weight {f.name} must be a non-negative number, got {v!r}")
+
+    def terms(self, r: Result, F_d) -> dict:
+        """The unweighted terms with a non-zero weight."""
+        fns = {
+            "position": lambda: metrics.rms_position_error(r) / MM,
+            "orientation": lambda: metrics.rms_orientation_error(r) / DEG,
+            "effort": lambda: effort(r),
+            "torque_limit": lambda: metrics.torque_limit_penalty(r),
+            "contact_force": lambda: metrics.contact_force_rms_error(r, F_d),
+            "final_pose": lambda: metrics.final_position_error(r) / MM,
+        }
+        return {name: fn() for name, fn in fns.items() if getattr(self, name) > 0}
+
+    def __call__(self, r: Result, F_d):
+        terms = self.terms(r, F_d)
+        loss = sum(getattr(self, name) * value for name, value in terms.items())
+        return loss + self.divergence * r.diverged.astype(loss.dtype)

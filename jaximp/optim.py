@@ -1,0 +1,129 @@
+"""Small first-order optimisers in optax's style, pure pytrees and jittable.
+
+An optimiser is a :class:`GradientTransformation` pair ``init(params) -> state`` and
+``update(grads, state, params) -> (updates, state)``; apply with :func:`apply_updates`. Learning
+rates may be a number or a schedule ``step -> rate``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class GradientTransformation(NamedTuple):
+    init: Callable
+    update: Callable
+
+
+def constant(value: float) -> Callable:
+    """Schedule returning ``value`` at every step."""
+    return lambda step: jnp.asarray(value, jnp.float32)
+
+
+def cosine(init_value: float, decay_steps: int, alpha: float = 0.0) -> Callable:
+    """Cosine decay from ``init_value`` to ``alpha * init_value`` over ``decay_steps``, then held."""
+
+    def schedule(step):
+        frac = jnp.minimum(step, decay_steps) / decay_steps
+        return init_value * ((1 - alpha) * 0.5 * (1 + jnp.cos(jnp.pi * frac)) + alpha)
+
+    return schedule
+
+
+def _schedule(lr) -> Callable:
+    return lr if callable(lr) else constant(lr)
+
+
+def _tree_zeros(params):
+    return jax.tree_util.tree_map(jnp.zeros_like, params)
+
+
+class AdamState(NamedTuple):
+    count: jax.Array
+    mu: object
+    nu: object
+
+
+def adam(learning_rate=1e-3, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8) -> GradientTransformation:
+    """Adam (Kingma & Ba 2015) with bias correction."""
+    lr = _schedule(learning_rate)
+
+    def init(params):
+        return AdamState(jnp.zeros((), jnp.int32), _tree_zeros(params), _tree_zeros(params))
+
+    def update(grads, state, params=None):
+        del params
+        count = state.count + 1
+        mu = jax.tree_util.tree_map(lambda m, g: b1 * m + (1 - b1) * g, state.mu, grads)
+        nu = jax.tree_util.tree_map(lambda v, g: b2 * v + (1 - b2) * g * g, state.nu, grads)
+        c1 = 1 - b1 ** count.astype(jnp.float32)
+        c2 = 1 - b2 ** count.astype(jnp.float32)
+        rate = lr(state.count)
+        updates = jax.tree_util.tree_map(lambda m, v: -rate * (m / c1) / (jnp.sqrt(v / c2) + eps), mu, nu)
+        return updates, AdamState(count, mu, nu)
+
+    return GradientTransformation(init, update)
+
+
+class SgdState(NamedTuple):
+    count: jax.Array
+    velocity: object
+
+
+def sgd(learning_rate=1e-2, momentum: float = 0.0, nesterov: bool = False) -> GradientTransformation:
+    """Stochastic gradient descent with optional (Nesterov) momentum."""
+    lr = _schedule(learning_rate)
+
+    def init(params):
+        return SgdState(jnp.zeros((), jnp.int32), _tree_zeros(params))
+
+    def update(grads, state, params=None):
+        del params
+        velocity = jax.tree_util.tree_map(lambda v, g: momentum * v + g, state.velocity, grads)
+        direction = jax.tree_util.tree_map(lambda v, g: momentum * v + g, velocity, grads) if nesterov else velocity
+        rate = lr(state.count)
+        return jax.tree_util.tree_map(lambda d: -rate * d, direction), SgdState(state.count + 1, velocity)
+
+    return GradientTransformation(init, update)
+
+
+def global_norm(tree):
+    """Euclidean norm of all leaves together."""
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree_util.tree_leaves(tree)))
+
+
+def clip_by_global_norm(max_norm: float) -> GradientTransformation:
+    """Scale gradients down so their global norm is at most ``max_norm``."""
+
+    def init(params):
+        return ()
+
+    def update(grads, state, params=None):
+        norm = global_norm(grads)
+        scale = jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-30))
+        return jax.tree_util.tree_map(lambda g: g * scale, grads), state
+
+    return GradientTransformation(init, update)
+
+
+def chain(*transforms: GradientTransformation) -> GradientTransformation:
+    """Apply transformations in order (e.g. clipping, then Adam)."""
+
+    def init(params):
+        return tuple(t.init(params) for t in transforms)
+
+    def update(grads, state, params=None):
+        new_state = []
+        for t, s in zip(transforms, state):
+            grads, s = t.update(grads, s, params)
+            new_state.append(s)
+        return grads, tuple(new_state)
+
+    return GradientTransformation(init, update)
+
+
+def apply_updates(params, updates):
+    return jax.tree_util.tree_map(lambda p, u: p + u, params, updates)

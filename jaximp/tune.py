@@ -1,0 +1,215 @@
+"""``tune``: gradient descent on impedance gains through the whole closed-loop rollout.
+
+One jitted update differentiates the objective, averaged over a batch of scenarios (``vmap``),
+with respect to unconstrained parameters (:mod:`jaximp.param`), and optionally runs several
+starting gains at once (multi-start, another ``vmap``). Reverse mode rematerialises each step
+(``jax.checkpoint``), so memory stays bounded on long rollouts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaximp import compile as _compile
+from jaximp import optim, rollout
+from jaximp.actuator import Actuator
+from jaximp.control import Gains
+from jaximp.errors import JaximpError
+from jaximp.objectives import Objective
+from jaximp.param import Diagonal
+from jaximp.result import Result
+from jaximp.scenario import Scenario
+from jaximp.simulate import make_config, prepare_inputs, sim_arm_and_model, simulate
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneResult:
+    """Outcome of :func:`tune`.
+
+    Attributes:
+      gains: the best gains found (lowest loss seen; of the best start with multi-start).
+      params: their unconstrained parameters.
+      loss_history: ``(steps,)`` loss per step (of the best start); ``(steps, starts)`` in
+        ``loss_history_all``.
+      grad_norm_history: ``(steps,)`` global gradient norm per step.
+      K_history, B_history: ``(steps, 6)`` diagonals of the gains at each step (best start).
+      before, after: results of the first scenario with the initial and the tuned gains.
+      steps: update steps run; rollouts: rollouts differentiated (steps x scenarios x starts).
+      nonfinite_gradients: steps whose gradient had a non-finite entry (set to zero, counted here).
+      wall_time: seconds, compile included.
+    """
+
+    gains: Gains
+    params: object
+    loss_history: np.ndarray
+    loss_history_all: np.ndarray
+    grad_norm_history: np.ndarray
+    K_history: np.ndarray
+    B_history: np.ndarray
+    before: Result
+    after: Result
+    steps: int
+    rollouts: int
+    nonfinite_gradients: int
+    wall_time: float
+
+
+def _stack_scenarios(scenarios: Sequence[Scenario], dt):
+    if not scenarios:
+        raise JaximpError("tune needs at least one scenario")
+    arm, wall = scenarios[0].arm, scenarios[0].wall
+    lengths = {len(s.reference) for s in scenarios}
+    if len(lengths) != 1:
+        raise JaximpError(f"all scenarios must have the same number of samples, got {sorted(lengths)}")
+    for s in scenarios[1:]:
+        if s.arm is not arm or s.wall != wall:
+            raise JaximpError("all scenarios must share one arm and one scene (wall)")
+    prepared = [prepare_inputs(arm, s.reference, s.q0, None, s.f_ext, dt) for s in scenarios]
+    refs = tuple(jnp.stack([p[0][i] for p in prepared]) for i in range(5))
+    q0 = jnp.stack([p[1] for p in prepared])
+    dq0 = jnp.stack([p[2] for p in prepared])
+    f_ext = jnp.stack([p[3] for p in prepared])
+    return arm, wall, refs, q0, dq0, f_ext, prepared[0][4]
+
+
+def tune(
+    scenarios: Sequence[Scenario] | Scenario,
+    gains0: Gains,
+    *,
+    objective: Objective = Objective(),
+    steps: int = 100,
+    optimizer: optim.GradientTransformation | None = None,
+    param=None,
+    law: str = "jt",
+    actuator: Actuator | None = None,
+    law_config=None,
+    dt: float | None = None,
+    checkpoint: bool = True,
+    truncation: int | None = None,
+    patience: int | None = None,
+    min_improvement: float = 1e-4,
+    progress: bool | None = None,
+) -> TuneResult:
+    """Tune impedance gains by gradient descent through the rollout.
+
+    Args:
+      scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
+        references must have equal length); the loss is their mean, so the gains are robust
+        across them.
+      gains0: initial gains; with a leading batch axis ``(S, 6)``, ``S`` starts run at once and
+        the best is returned.
+      objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
+      steps: update steps. optimizer: default Adam (0.05) after global-norm clipping at 100.
+      param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
+      law, actuator, law_config, dt: as in :func:`jaximp.simulate`; the default actuator is the
+        smooth saturation (hard clipping has zero gradient beyond the limits).
+      checkpoint: rematerialise steps in reverse mode (memory ~ one step, not T).
+      truncation: optional truncated backpropagation window (steps).
+      patience: stop when the best loss has not improved by ``min_improvement`` (relative) for
+        this many steps.
+      progress: a line per step (loss, best, gradient norm) on stderr; default when a terminal.
+
+    Returns:
+      a :class:`TuneResult`.
+    """
+    if isinstance(scenarios, Scenario):
+        scenarios = [scenarios]
+    if not (isinstance(steps, int) and steps >= 1):
+        raise JaximpError(f"steps must be a positive integer, got {steps!r}")
+    if not isinstance(objective, Objective):
+        raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
+    if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
+        raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
+    actuator = Actuator(saturation="smooth") if actuator is None else actuator
+    config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall)
+    arm, wall, refs, q0, dq0, f_ext, dt = _stack_scenarios(list(scenarios), dt)
+    param = Diagonal() if param is None else param
+    optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.05))
+    sim_arm, m = sim_arm_and_model(arm, dt, wall)
+
+    multistart = bool(gains0.batch_shape)
+    starts = gains0.batch_shape[0] if multistart else 1
+    gains_np = jax.tree_util.tree_map(np.asarray, gains0)
+    start_gains = [jax.tree_util.tree_map(lambda a: a[i], gains_np) for i in range(starts)] if multistart else [gains_np]
+    F_d = jnp.asarray(np.asarray(start_gains[0].F_d), q0.dtype)
+    theta = jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack(a), q0.dtype), *[param.init(g) for g in start_gains])
+    opt_state = jax.vmap(optimizer.init)(theta)
+
+    def loss_fn(th):
+        gains = param.gains(th, F_d)
+
+        def one(ref, q, dq, f):
+            r = rollout.rollout(sim_arm, m, config, ref, gains, q, dq, f, checkpoint=checkpoint, truncation=truncation)
+            return objective(r, F_d)
+
+        return jnp.mean(jax.vmap(one)(refs, q0, dq0, f_ext))
+
+    def update(th, state):
+        loss, grads = jax.value_and_grad(loss_fn)(th)
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))
+        grads = jax.tree_util.tree_map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
+        norm = optim.global_norm(grads)
+        updates, state = optimizer.update(grads, state, th)
+        return optim.apply_updates(th, updates), state, loss, norm, finite
+
+    step_fn = _compile.jit(jax.vmap(update))
+    diag = lambda a: np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
+
+    if progress is None:
+        progress = sys.stderr.isatty()
+    losses, norms, Ks, Bs = [], [], [], []
+    best_loss = np.full(starts, np.inf)
+    best_theta = theta
+    nonfinite = 0
+    since_best = 0
+    started = time.perf_counter()
+    for k in range(steps):
+        current = theta
+        gains_now = jax.vmap(lambda th: param.gains(th, F_d))(current)
+        theta, opt_state, loss, norm, finite = step_fn(theta, opt_state)
+        loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
+        nonfinite += int((~finite).sum())
+        # The loss returned belongs to the parameters before this update.
+        improved = loss < best_loss * (1 - min_improvement)
+        since_best = 0 if improved.any() else since_best + 1
+        better = loss < best_loss
+        best_theta = jax.tree_util.tree_map(lambda b, c: jnp.where(better.reshape((-1,) + (1,) * (c.ndim - 1)), c, b), best_theta, current)
+        best_loss = np.minimum(best_loss, loss)
+        losses.append(loss)
+        norms.append(norm)
+        Ks.append(diag(np.asarray(gains_now.K)))
+        Bs.append(diag(np.asarray(gains_now.B)))
+        if progress:
+            print(f"tune: step {k + 1}/{steps}  loss {loss.min():.6g}  best {best_loss.min():.6g}  |grad| {norm[np.argmin(loss)]:.3g}", file=sys.stderr)
+        if patience and since_best >= patience:
+            break
+    wall_time = time.perf_counter() - started
+    winner = int(np.argmin(best_loss))
+    params = jax.tree_util.tree_map(lambda a: np.asarray(a[winner]), best_theta)
+    tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, params), F_d))
+    tuned = Gains(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
+    first = scenarios[0]
+    run = lambda g: simulate(arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=wall, actuator=actuator, dt=dt, law_config=law_config).numpy()  # noqa: E731
+    losses_all = np.stack(losses)
+    return TuneResult(
+        gains=tuned,
+        params=params,
+        loss_history=losses_all[:, winner],
+        loss_history_all=losses_all,
+        grad_norm_history=np.stack(norms)[:, winner],
+        K_history=np.stack(Ks)[:, winner],
+        B_history=np.stack(Bs)[:, winner],
+        before=run(start_gains[winner]),
+        after=run(tuned),
+        steps=len(losses),
+        rollouts=len(losses) * len(scenarios) * starts,
+        nonfinite_gradients=nonfinite,
+        wall_time=wall_time,
+    )

@@ -1,0 +1,134 @@
+"""Gradients through the rollout against finite differences (float64), parameterisations, and tune."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaximp
+from jaximp import JaximpError, metrics, param
+from jaximp.objectives import Objective
+from jaximp.scenario import Scenario
+from jaximp.tune import tune
+
+Q0 = np.array([0.6, -1.0])
+
+
+def planar_reference(planar, duration=0.05):
+    """A move in the arm's plane, from the pose at Q0 to the pose at Q0 + 0.2 (consistent orientation)."""
+    m = planar.mj_model
+    import mujoco
+
+    d = mujoco.MjData(m)
+    poses = []
+    for q in (Q0, Q0 + 0.2):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        poses.append((d.site_xpos[planar.ee_site_id].copy(), d.site_xmat[planar.ee_site_id].reshape(3, 3).copy()))
+    return jaximp.quintic(poses[0], poses[1], duration, 1e-3)
+
+
+def fd_check(loss, K, B, rel=1e-4):
+    """Directional derivative of loss(K, B) by central differences against jax.grad."""
+    grad = jaximp.jit(jax.grad(loss, argnums=(0, 1)))(K, B)
+    rng = np.random.default_rng(0)
+    vK, vB = rng.normal(size=6) * np.asarray(K), rng.normal(size=6) * np.asarray(B)
+    h = 1e-6
+    f = jaximp.jit(loss)
+    fd = (f(K + h * vK, B + h * vB) - f(K - h * vK, B - h * vB)) / (2 * h)
+    ad = float(np.dot(grad[0], vK) + np.dot(grad[1], vB))
+    assert np.isfinite(ad) and abs(ad) > 0
+    assert abs(float(fd) - ad) <= rel * abs(ad), (float(fd), ad)
+
+
+@pytest.mark.parametrize("case", ["jt", "full", "wall"])
+def test_gradient_matches_finite_differences(planar, x64, case):
+    ref = planar_reference(planar)
+    wall = None
+    if case == "wall":
+        # A wall just beyond the start, across the direction of motion.
+        x0 = ref.position[0]
+        direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
+        wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
+    law = "full" if case == "full" else "jt"
+    smooth = jaximp.Actuator(saturation="smooth")
+    F_d = jnp.zeros(6)
+
+    def loss(K, B):
+        r = jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B, F_d=F_d), q0=Q0, law=law, scene=wall, actuator=smooth)
+        return metrics.rms_position_error(r) + 1e-3 * metrics.rms_torque(r)
+
+    fd_check(loss, jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5]))
+
+
+def test_gradient_is_finite_when_the_run_diverges(planar):
+    ref = planar_reference(planar, 0.1)
+    objective = Objective(position=1.0)
+
+    def loss(K, B):
+        r = jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B), q0=Q0, actuator=jaximp.Actuator(saturation=None))
+        return objective(r, jnp.zeros(6)), r.diverged
+
+    K, B = jnp.full(6, 1e8), jnp.full(6, 1e-4)
+    (value, diverged), grads = jaximp.jit(jax.value_and_grad(loss, argnums=(0, 1), has_aux=True))(K, B)
+    assert bool(diverged) and np.isfinite(float(value)) and float(value) >= objective.divergence
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
+
+
+def test_parameterisations_respect_bounds_and_round_trip():
+    p = param.Diagonal(K_bounds=(10.0, 1e4), B_bounds=(0.1, 100.0))
+    g = jaximp.Gains(K=[100, 200, 300, 10.5, 20, 30], B=[10, 10, 10, 1, 1, 1])
+    theta = p.init(g)
+    back = p.gains(theta, g.F_d)
+    np.testing.assert_allclose(back.K, g.K, rtol=1e-5)
+    extreme = p.gains({"K": np.array([-1e3, 1e3, 0, 50, -50, 0.0]), "B": np.full(6, 1e3)}, g.F_d)
+    K = np.asarray(extreme.K)
+    # float32 rounding of exp at the ends of the range
+    assert np.all(K >= 10.0 * (1 - 1e-6)) and np.all(K <= 1e4 * (1 + 1e-6)) and np.all(np.asarray(extreme.B) <= 100.0 * (1 + 1e-6))
+
+    z = param.DampingRatio(mass=[2.0, 2.0, 2.0, 0.1, 0.1, 0.1])
+    zg = z.gains(z.init(g), g.F_d)
+    np.testing.assert_allclose(zg.B, g.B, rtol=1e-5)
+    zeta = np.asarray(z.gains({"K": np.zeros(6), "zeta": np.full(6, 100.0)}, g.F_d).B) / (
+        2 * np.sqrt(np.asarray(z.gains({"K": np.zeros(6), "zeta": np.zeros(6)}, g.F_d).K) * np.array(z.mass))
+    )
+    assert np.all(zeta <= 5.0 * (1 + 1e-6))
+
+    c = param.Cholesky(K_min=1.0, B_min=0.1)
+    A = np.random.default_rng(1).normal(size=(6, 6))
+    full = jaximp.Gains(K=A @ A.T + 50 * np.eye(6), B=np.eye(6) * 5)
+    cg = c.gains(c.init(full), full.F_d)
+    np.testing.assert_allclose(cg.K, full.K, rtol=1e-6, atol=1e-6)
+    rand = c.gains(jax.tree_util.tree_map(lambda a: np.random.default_rng(2).normal(size=a.shape) * 3, c.init(full)), full.F_d)
+    assert np.linalg.eigvalsh(np.asarray(rand.K)).min() >= 1.0 - 1e-6
+
+    with pytest.raises(JaximpError, match="K_bounds must be \\(low, high\\)"):
+        param.Diagonal(K_bounds=(10.0, 1.0))
+
+
+def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
+    ref = planar_reference(planar, 0.3)
+    sc = Scenario(planar, ref, jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    starts = jaximp.Gains(K=np.array([[50.0] * 6, [20.0] * 6]), B=np.array([[5.0] * 6, [2.0] * 6]))
+    result = tune([sc, sc], starts, steps=15, patience=50)
+    assert result.steps == 15 and result.rollouts == 15 * 2 * 2
+    assert result.loss_history_all.shape == (15, 2)
+    assert result.loss_history.min() < 0.7 * result.loss_history[0]
+    assert float(metrics.rms_position_error(result.after)) < float(metrics.rms_position_error(result.before))
+    assert result.K_history.shape == (15, 6) and result.nonfinite_gradients == 0
+    stalled = tune(sc, sc.gains, steps=30, patience=2, min_improvement=0.5)
+    assert stalled.steps < 30
+
+
+def test_tune_bad_input(planar):
+    ref = planar_reference(planar)
+    sc = Scenario(planar, ref, jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    with pytest.raises(JaximpError, match="steps must be a positive integer"):
+        tune(sc, sc.gains, steps=0)
+    with pytest.raises(JaximpError, match="at least one scenario"):
+        tune([], sc.gains)
+    other = Scenario(planar, planar_reference(planar, 0.1), sc.gains, q0=Q0)
+    with pytest.raises(JaximpError, match="same number of samples"):
+        tune([sc, other], sc.gains)
+    with pytest.raises(JaximpError, match="weight position must be a non-negative number"):
+        Objective(position=-1.0)
