@@ -1,9 +1,10 @@
 """Gradient tuning against a dense grid sweep on the original's default 5 s scenario.
 
 From K = diag(100, 100, 100, 10, 10, 10), B = diag(10, 10, 10, 1, 1, 1) with the "jt" law, tune
-all 12 diagonal gains for 100 Adam steps on loss = RMS position error (mm) + 10 x the smooth
-torque-limit penalty. Compare with the best point of a 32 x 32 grid over the translational K and B
-scale factors (1024 rollouts, >10x the tuning's 100) under the same loss.
+all 12 diagonal gains for 100 Adam steps (learning rate 0.2 on the bounded log-gains) on loss =
+RMS position error (mm) + 10 x the smooth torque-limit penalty. Compare with the best point of a
+32 x 32 grid over the translational K and B scale factors in [0.1, 1000] (1024 rollouts, >10x the
+tuning's 100) under the same loss.
 
   python experiments/tune_vs_sweep.py [--quick]
 
@@ -22,7 +23,7 @@ jax.config.update("jax_num_cpu_devices", 2)
 import numpy as np  # noqa: E402
 
 import jaximp  # noqa: E402
-from jaximp import metrics, plots, sampling, scenario  # noqa: E402
+from jaximp import metrics, optim, plots, scenario, sampling  # noqa: E402
 from jaximp.objectives import Objective  # noqa: E402
 from jaximp.sweep import sweep  # noqa: E402
 from jaximp.tune import tune  # noqa: E402
@@ -39,13 +40,14 @@ def main():
     objective = Objective(position=1.0, torque_limit=10.0)
 
     t = time.perf_counter()
-    tuned = tune(sc, sc.gains, objective=objective, steps=steps, progress=True)
+    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.2))
+    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, progress=True)
     tune_time = time.perf_counter() - t
     rms_before = float(metrics.rms_position_error(tuned.before))
     rms_after = float(metrics.rms_position_error(tuned.after))
     loss_after = float(objective(tuned.after, tuned.gains.F_d))
 
-    factors = np.logspace(-1, 2, n_grid)
+    factors = np.logspace(-1, 3, n_grid)
     K_settings = [np.r_[np.full(3, f * 100.0), np.full(3, 10.0)] for f in factors]
     B_settings = [np.r_[np.full(3, f * 10.0), np.full(3, 1.0)] for f in factors]
     grid = sampling.grid(K_settings, B_settings)

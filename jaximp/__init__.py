@@ -7,6 +7,7 @@ from jaximp import external, metrics, rotation, trajectory
 from jaximp.actuator import Actuator
 from jaximp.arm import Arm, load_arm
 from jaximp.compile import jit
+from jaximp.devices import use_cpu_cores
 from jaximp.control import Gains, LawConfig
 from jaximp.errors import ArmError, JaximpError, ResultFileError, UnreachablePoseError
 from jaximp.ik import solve_ik
@@ -46,5 +47,6 @@ __all__ = [
     "simulate",
     "solve_ik",
     "trajectory",
+    "use_cpu_cores",
     "waypoints",
 ]

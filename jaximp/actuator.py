@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from jaximp.errors import JaximpError
 
 SATURATIONS = (None, "clip", "smooth")
+SMOOTH_KNEE = 0.9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -21,8 +22,9 @@ class Actuator:
     """Static actuator options (hashable, part of the compiled program).
 
     Attributes:
-      saturation: ``"clip"`` (hard, the original's block), ``"smooth"`` (``limit * tanh(tau /
-        limit)``, differentiable everywhere, for gradient work) or ``None``.
+      saturation: ``"clip"`` (hard, the original's block), ``"smooth"`` (exact up to 90 % of the
+        limit, then a tanh knee reaching the limit asymptotically; differentiable, with a slope
+        that decays smoothly beyond the limit instead of vanishing, for gradient work) or ``None``.
       dead_zone: torque band (N m) around zero that produces nothing; outside it the torque is
         shifted towards zero by the band (Simulink's dead zone). 0 disables it.
       delay: transport delay in control periods (steps); the first ``delay`` steps apply zero.
@@ -58,9 +60,15 @@ def saturate(tau, limit, mode: str | None):
         return tau
     if mode == "clip":
         return jnp.clip(tau, -limit, limit)
+    # Smooth: exact below SMOOTH_KNEE * limit, then a tanh knee up to the limit (C1), so torques in
+    # normal operation are not distorted and the gradient beyond the limit decays instead of vanishing.
     finite = jnp.isfinite(limit)
     safe = jnp.where(finite, limit, 1.0)
-    return jnp.where(finite, safe * jnp.tanh(tau / safe), tau)
+    knee = SMOOTH_KNEE * safe
+    width = (1.0 - SMOOTH_KNEE) * safe
+    over = jnp.maximum(jnp.abs(tau) - knee, 0.0)
+    soft = jnp.sign(tau) * (knee + width * jnp.tanh(over / width))
+    return jnp.where(finite & (jnp.abs(tau) > knee), soft, tau)
 
 
 def dead_zone(tau, width: float):

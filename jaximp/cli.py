@@ -2,6 +2,7 @@
 
   jaximp info [ARM]            model summary
   jaximp simulate [options]    the original's scenario (or yours): results, metrics, figures
+  jaximp tune [options]        gradient tuning of K and B on the default scenario
 """
 
 from __future__ import annotations
@@ -125,6 +126,44 @@ def _simulate(args) -> int:
     return 1 if result.diverged else 0
 
 
+def _tune(args) -> int:
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from jaximp import metrics, optim, plots, scenario
+    from jaximp.objectives import Objective
+    from jaximp.tune import tune
+
+    sc = scenario.default(duration=args.duration, dt=args.dt)
+    gains0 = read_gains(args.gains) if args.gains else sc.gains
+    objective = Objective(position=1.0, orientation=args.orientation_weight, torque_limit=10.0)
+    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(args.lr))
+    print(f"jaximp tune: {sc.arm.name}, law {args.law}, {len(sc.reference)} steps per rollout, {args.steps} updates")
+    result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law,
+                  patience=args.patience, progress=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_gains(out / "gains.json", result.gains)
+    before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
+    history = {
+        "loss": result.loss_history.tolist(), "grad_norm": result.grad_norm_history.tolist(),
+        "K": result.K_history.tolist(), "B": result.B_history.tolist(), "steps": result.steps,
+        "rollouts": result.rollouts, "wall_time_s": result.wall_time, "nonfinite_gradients": result.nonfinite_gradients,
+        "rms_position_error_before_m": before, "rms_position_error_after_m": after,
+        "peak_torque_over_limit_after": float(np.max(np.abs(result.after.tau) / result.after.tau_limit)),
+    }
+    (out / "history.json").write_text(json.dumps(history, indent=2) + "\n")
+    for name, fig in (("tune_loss", plots.loss_curve(result)), ("tune_gains", plots.gain_history(result)),
+                      ("tune_before_after", plots.before_after(result.before, result.after))):
+        fig.savefig(out / f"{name}.png", dpi=100)
+    print(f"RMS position error {before * 1e3:.4g} mm -> {after * 1e3:.4g} mm in {result.steps} steps ({result.wall_time:.1f} s)")
+    print(f"wrote gains.json, history.json and 3 figures to {out}/")
+    return 0
+
+
 def _floats6(text: str):
     values = [float(v) for v in text.replace(",", " ").split()]
     if len(values) != 6:
@@ -163,6 +202,19 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--x64", action="store_true", help="run in float64")
     sim.add_argument("--out", default="jaximp-out", help="output folder (default ./jaximp-out)")
     sim.set_defaults(func=_simulate)
+
+    tun = sub.add_parser("tune", help="tune K and B by gradient descent on the default scenario")
+    tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
+    tun.add_argument("--law", choices=["jt", "full"], default="jt")
+    tun.add_argument("--steps", type=int, default=100, help="update steps (default 100)")
+    tun.add_argument("--lr", type=float, default=0.05, help="Adam learning rate on the bounded log-gains")
+    tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")
+    tun.add_argument("--orientation-weight", type=float, default=0.0, help="weight of the RMS orientation error (per deg)")
+    tun.add_argument("--duration", type=float, default=5.0, help="move duration, s")
+    tun.add_argument("--dt", type=float, default=1e-3)
+    tun.add_argument("--x64", action="store_true")
+    tun.add_argument("--out", default="jaximp-tune", help="output folder (default ./jaximp-tune)")
+    tun.set_defaults(func=_tune)
     return parser
 
 
@@ -175,9 +227,22 @@ def _apply_config(parser, args, argv) -> None:
             setattr(args, key, value)
 
 
+def _all_cores() -> None:
+    """One JAX CPU device per core, when JAX has not started yet (it has when called in-process,
+    e.g. from tests; then the existing devices are used)."""
+    from jaximp.devices import use_cpu_cores
+
+    try:
+        use_cpu_cores()
+    except JaximpError:
+        pass
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in ("simulate", "tune"):
+        _all_cores()
     try:
         if getattr(args, "config", None):
             _apply_config(parser, args, argv)

@@ -174,6 +174,49 @@ def path_3d(result, arrow_every: int = 250):
     return fig
 
 
+def sweep_heatmaps(table, K_values, B_values, K_label="K scale", B_label="B scale"):
+    """RMS position error, peak torque and the diverged region over a K x B grid (K outer, B
+    inner, as :func:`jaximp.sampling.grid` orders it)."""
+    nK, nB = len(K_values), len(B_values)
+    div = np.asarray(table.diverged).reshape(nK, nB)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    panels = [
+        (np.asarray(table.metrics["rms_position_error"]).reshape(nK, nB) * 1e3, "RMS position error (mm)", True),
+        (np.asarray(table.metrics["peak_torque"]).reshape(nK, nB), "peak joint torque (N m)", True),
+        (div.astype(float), "diverged (1) / stable (0)", False),
+    ]
+    extent = [np.log10(B_values[0]), np.log10(B_values[-1]), np.log10(K_values[0]), np.log10(K_values[-1])]
+    for ax, (data, title, log) in zip(axes, panels):
+        shown = np.where(div, np.nan, data) if log else data
+        img = ax.imshow(np.log10(shown) if log else shown, origin="lower", aspect="auto", extent=extent, cmap="viridis")
+        cbar = fig.colorbar(img, ax=ax)
+        cbar.set_label(f"log10 {title}" if log else title)
+        ax.set_xlabel(f"log10 {B_label}")
+        ax.set_ylabel(f"log10 {K_label}")
+        ax.set_title(title)
+    fig.suptitle(f"Sweep of {nK * nB} K x B settings (white: diverged)")
+    fig.tight_layout()
+    return fig
+
+
+def pareto_front(table, x="rms_torque", y="rms_position_error"):
+    """Error against effort for every stable setting, the Pareto-optimal ones highlighted."""
+    stable = ~np.asarray(table.diverged)
+    xs, ys = np.asarray(table.metrics[x])[stable], np.asarray(table.metrics[y])[stable]
+    order = np.argsort(xs)
+    front = order[ys[order] <= np.minimum.accumulate(ys[order])]
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.loglog(xs, ys * 1e3, ".", color="0.7", ms=3, label="settings")
+    ax.loglog(xs[front], ys[front] * 1e3, "o-", color="C3", ms=4, label="Pareto front")
+    ax.set_xlabel(f"{x} (N m)")
+    ax.set_ylabel(f"{y} (mm)")
+    ax.set_title("Tracking error vs control effort")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
 def loss_curve(tuned):
     """Tuning loss per step (log scale) and the gradient norm."""
     fig, ax = plt.subplots(figsize=(8, 4.5))

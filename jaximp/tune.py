@@ -62,8 +62,6 @@ class TuneResult:
 
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
-    if not scenarios:
-        raise JaximpError("tune needs at least one scenario")
     arm, wall = scenarios[0].arm, scenarios[0].wall
     lengths = {len(s.reference) for s in scenarios}
     if len(lengths) != 1:
@@ -121,6 +119,9 @@ def tune(
     """
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]
+    scenarios = list(scenarios)
+    if not scenarios:
+        raise JaximpError("tune needs at least one scenario")
     if not (isinstance(steps, int) and steps >= 1):
         raise JaximpError(f"steps must be a positive integer, got {steps!r}")
     if not isinstance(objective, Objective):
@@ -129,7 +130,7 @@ def tune(
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall)
-    arm, wall, refs, q0, dq0, f_ext, dt = _stack_scenarios(list(scenarios), dt)
+    arm, wall, refs, q0, dq0, f_ext, dt = _stack_scenarios(scenarios, dt)
     param = Diagonal() if param is None else param
     optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.05))
     sim_arm, m = sim_arm_and_model(arm, dt, wall)

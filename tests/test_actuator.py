@@ -14,10 +14,12 @@ def test_saturation_clip_and_smooth():
     tau = jnp.array([25.0, -2.0, 1e6])
     np.testing.assert_allclose(act.saturate(tau, limit, "clip"), [10.0, -2.0, 1e6])
     smooth = act.saturate(tau, limit, "smooth")
-    np.testing.assert_allclose(smooth, [10 * np.tanh(2.5), 5 * np.tanh(-0.4), 1e6], rtol=1e-6)
-    assert np.all(np.abs(np.asarray(smooth[:2])) < np.asarray(limit[:2]))
-    g = jax.grad(lambda t: act.saturate(t, limit, "smooth").sum())(tau)
-    assert np.all(np.asarray(g) > 0)  # never flat, unlike the hard clip
+    # Exact below 90 % of the limit, a tanh knee above: 25 N m against 10 -> 9 + tanh(16).
+    np.testing.assert_allclose(smooth, [9 + np.tanh(16.0), -2.0, 1e6], rtol=1e-6)
+    assert np.all(np.abs(np.asarray(act.saturate(jnp.array([9.5, 40.0]), limit[:2], "smooth"))) <= np.asarray(limit[:2]))
+    np.testing.assert_allclose(act.saturate(jnp.array([9.5]), limit[:1], "smooth"), [9 + np.tanh(0.5)], rtol=1e-6)
+    g = jax.grad(lambda t: act.saturate(t, limit, "smooth").sum())(jnp.array([11.0, -2.0, 1e6]))
+    assert np.all(np.asarray(g) > 0)  # beyond the limit still a slope, unlike the hard clip
     np.testing.assert_allclose(act.saturate(tau, limit, None), tau)
 
 

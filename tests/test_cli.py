@@ -50,3 +50,19 @@ def test_simulate_option_errors_without_traceback(tmp_path, capsys):
     wrong.write_text('{"K": [1, 1, 1, 1, 1, 1], "B": [1, 1, 1, 1, 1, 1], "M": 3}')
     assert main(["simulate", "--gains", str(wrong)]) == 2
     assert "must hold keys K, B and optionally F_d" in capsys.readouterr().err
+
+
+def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "tuned"
+    assert main(["tune", "--steps", "2", "--duration", "0.2", "--out", str(out)]) == 0
+    gains = json.loads((out / "gains.json").read_text())
+    assert set(gains) == {"K", "B", "F_d"} and len(gains["K"]) == 6
+    history = json.loads((out / "history.json").read_text())
+    assert history["steps"] == 2 and len(history["loss"]) == 2
+    for name in ("tune_loss.png", "tune_gains.png", "tune_before_after.png"):
+        assert (out / name).is_file()
+    assert "RMS position error" in capsys.readouterr().out
+    # jaximp simulate reads the tuned gains.
+    assert main(["simulate", "--duration", "0.3", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0

@@ -1,0 +1,143 @@
+"""Env-steps/s of jaximp's full control loop (impedance law + physics) against C MuJoCo, in one
+process started with two JAX CPU devices (as C MuJoCo gets two threads).
+
+  python -m benchmarks.control_loop [--T 1000] [--B 1 64 1024 4096] [--precisions f32 f64]
+
+Rows: jaximp ``sweep`` (law "jt", default scenario, one chunk per call, sharded over the devices)
+for each batch size and precision: run time of a compiled call, compile time (first call minus a
+compiled call), XLA's temporary memory for the program. Baselines: ``mujoco.rollout`` with 2
+threads (open loop, physics only, same model and steps) and a Python ``mj_step`` loop with the same
+law in NumPy. Writes benchmarks/results/control_loop.json.
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", 2)
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import rollout as mj_rollout  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+import jaximp  # noqa: E402
+from jaximp import rollout, sampling, scenario  # noqa: E402
+from jaximp.sweep import _compiled_chunk, sweep  # noqa: E402
+
+
+def jaximp_row(arm, ref, q0, B, T):
+    gains = sampling.random(B, (50, 500), (5, 50), seed=0)
+    t = time.perf_counter()
+    sweep(arm, ref, gains, q0=q0, chunk=B, metrics=("rms_position_error", "peak_torque"))
+    first = time.perf_counter() - t
+    best = np.inf
+    for _ in range(2 if B * T >= 1e6 else 5):
+        t = time.perf_counter()
+        res = sweep(arm, ref, gains, q0=q0, chunk=B, metrics=("rms_position_error", "peak_torque"))
+        best = min(best, time.perf_counter() - t)
+    return {"B": B, "T": T, "time_s": best, "steps_per_s": B * T / best, "compile_s": max(first - best, 0.0),
+            "diverged": int(res.diverged.sum())}
+
+
+def temp_bytes(arm, ref, q0, B):
+    """XLA's temporary buffer size for the sweep chunk program of batch B."""
+    import jax.numpy as jnp
+
+    from jaximp.simulate import cast_gains, make_config, prepare_inputs
+
+    config = make_config(law="jt")
+    r, q, dq, f, dt = prepare_inputs(arm, ref, q0, None, None, None)
+    fn = _compiled_chunk(arm, dt, config, ("rms_position_error", "peak_torque"), "metrics", 10, False, (), len(jax.devices()),
+                         bool(jax.config.jax_enable_x64))
+    g = cast_gains(sampling.random(B, (50, 500), (5, 50), seed=0))
+    return int(fn.lower(r, g, jnp.asarray(q), jnp.asarray(dq), jnp.asarray(f)).compile().memory_analysis().temp_size_in_bytes)
+
+
+def c_rollout_row(arm, q0, B, T):
+    m = rollout.sim_model(arm, 1e-3, has_contact=False)
+    d = mujoco.MjData(m)
+    d.qpos[:] = q0
+    mujoco.mj_forward(m, d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, state, spec)
+    states = np.tile(state, (B, 1))
+    control = np.tile(d.qfrc_bias.copy(), (B, T, 1))  # gravity-holding torques, open loop
+    datas = [mujoco.MjData(m) for _ in range(2)]
+    with mj_rollout.Rollout(nthread=2) as r:
+        r.rollout(m, datas, states, control)
+        best = np.inf
+        for _ in range(3):
+            t = time.perf_counter()
+            r.rollout(m, datas, states, control)
+            best = min(best, time.perf_counter() - t)
+    return {"B": B, "T": T, "time_s": best, "steps_per_s": B * T / best}
+
+
+def python_loop_row(arm, ref, q0, T):
+    """The same J^T impedance law in NumPy around mj_step, one rollout."""
+    m = rollout.sim_model(arm, 1e-3, has_contact=False)
+    d = mujoco.MjData(m)
+    d.qpos[:] = q0
+    K, Bd = np.array(scenario.K_DEFAULT), np.array(scenario.B_DEFAULT)
+    J = np.zeros((6, m.nv))
+    limit = arm.torque_limit
+    t = time.perf_counter()
+    for k in range(T):
+        mujoco.mj_forward(m, d)
+        mujoco.mj_jacSite(m, d, J[:3], J[3:], arm.ee_site_id)
+        R = d.site_xmat[arm.ee_site_id].reshape(3, 3)
+        e = np.concatenate([ref.position[k] - d.site_xpos[arm.ee_site_id], Rotation.from_matrix(ref.rotation[k] @ R.T).as_rotvec()])
+        de = ref.velocity[k] - J @ d.qvel
+        d.ctrl[:] = np.clip(J.T @ (K * e + Bd * de) + d.qfrc_bias, -limit, limit)
+        mujoco.mj_step(m, d)
+    elapsed = time.perf_counter() - t
+    return {"B": 1, "T": T, "time_s": elapsed, "steps_per_s": T / elapsed}
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--T", type=int, default=1000)
+    parser.add_argument("--B", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
+    args = parser.parse_args()
+    arm = scenario.default_arm()
+    ref = jaximp.quintic(scenario.START, scenario.END, (args.T - 1) * 1e-3, 1e-3)
+    q0 = jaximp.solve_ik(arm, scenario.START)
+    T = len(ref)
+
+    rows = []
+    for precision in args.precisions:
+        jax.config.update("jax_enable_x64", precision == "f64")
+        for B in args.B:
+            row = jaximp_row(arm, ref, q0, B, T)
+            row.update(precision=precision, temp_MB=temp_bytes(arm, ref, q0, B) / 1e6)
+            rows.append(row)
+            print(f"jaximp {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s  temp {row['temp_MB']:.1f} MB", flush=True)
+    jax.config.update("jax_enable_x64", False)
+    baselines = [c_rollout_row(arm, q0, B, T) for B in sorted({b for b in args.B if b >= 64} | {1024, 4096})]
+    loop = python_loop_row(arm, ref, q0, T)
+
+    print(f"\nT = {T} steps, {len(jax.devices())} JAX CPU devices, C MuJoCo {mujoco.__version__} rollout with 2 threads")
+    print(f"{'engine':<34}{'B':>6}{'steps/s':>14}{'vs mujoco.rollout':>20}")
+    c_by_B = {r["B"]: r["steps_per_s"] for r in baselines}
+    for r in rows:
+        ratio = r["steps_per_s"] / c_by_B[r["B"]] if r["B"] in c_by_B else float("nan")
+        print(f"{'jaximp law+physics ' + r['precision']:<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{ratio:>20.2f}")
+    for r in baselines:
+        print(f"{'mujoco.rollout physics only':<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{1.0:>20.2f}")
+    print(f"{'python mj_step loop + law':<34}{1:>6}{loop['steps_per_s']:>14,.0f}")
+    b1 = [r for r in rows if r["B"] == 1 and r["precision"] == "f32"]
+    if b1:
+        print(f"\njaximp B=1 f32 / python loop: {b1[0]['steps_per_s'] / loop['steps_per_s']:.2f}x")
+    out = Path(__file__).parent / "results"
+    out.mkdir(exist_ok=True)
+    (out / "control_loop.json").write_text(json.dumps({"jaximp": rows, "mujoco_rollout": baselines, "python_loop": loop}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
