@@ -13,13 +13,13 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaximp
 from jaximp import compile as _compile
 from jaximp import metrics, rollout, scenario
-from jaximp.simulate import cast_gains, make_config, prepare_inputs, sim_arm_and_model
+from jaximp.engine import make_engine
+from jaximp.simulate import cast_gains, make_config, prepare_inputs
 
 
 def timed(fn, *args, repeat=3):
@@ -36,16 +36,17 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--T", type=int, default=5000)
     parser.add_argument("--B", type=int, default=1, help="settings vmapped in one call")
+    parser.add_argument("--engine", choices=["auto", "mjx", "chain"], default="auto")
     args = parser.parse_args()
     sc = scenario.default(duration=args.T * 1e-3)
     arm = sc.arm
     config = make_config(actuator=jaximp.Actuator(saturation="smooth"))
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, sc.reference, None, None, None, None)
-    sim_arm, m = sim_arm_and_model(arm, dt, None)
+    engine = make_engine(arm, dt, None, args.engine)
     gains = cast_gains(jaximp.Gains(K=np.tile(scenario.K_DEFAULT, (args.B, 1)), B=np.tile(scenario.B_DEFAULT, (args.B, 1))))
 
     def loss(g, checkpoint):
-        r = rollout.rollout(sim_arm, m, config, ref, g, q0, dq0, f_ext, checkpoint=checkpoint)
+        r = rollout.rollout(engine, config, ref, g, q0, dq0, f_ext, checkpoint=checkpoint)
         return metrics.rms_position_error(r)
 
     forward = jax.vmap(lambda g: loss(g, False))
@@ -63,7 +64,7 @@ def main():
         mem = compiled.memory_analysis().temp_size_in_bytes
         rows[f"gradient{'_checkpoint' if ckpt else ''}"] = {"time_s": timed(compiled, gains), "temp_bytes": int(mem), "compile_s": compile_s}
     f = rows["forward"]
-    print(f"T = {args.T}, B = {args.B}, float32, {jax.devices()[0].platform}")
+    print(f"T = {args.T}, B = {args.B}, float32, engine {type(engine).__name__}, {jax.devices()[0].platform}")
     print(f"{'program':<22}{'time (s)':>10}{'x forward':>11}{'temp MB':>10}{'x forward':>11}{'compile (s)':>13}")
     for name, r in rows.items():
         print(f"{name:<22}{r['time_s']:>10.3f}{r['time_s'] / f['time_s']:>11.2f}{r['temp_bytes'] / 1e6:>10.1f}"

@@ -20,13 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaximp import kinematics, pytree
-from jaximp._mjx import mjx
-from jaximp.arm import Arm
+from jaximp import kinematics, linalg, pytree
 from jaximp.errors import JaximpError
-# Not re-exported by mujoco.mjx: back-substitution with the factor MJX already made, and dJ/dt.
-from mujoco.mjx._src.smooth import solve_m
-from mujoco.mjx._src.support import jac_dot
 
 LAWS = ("jt", "full")
 COMPENSATIONS = ("bias", "gravity")
@@ -166,39 +161,10 @@ class LawConfig:
                 raise JaximpError(f"{name} must be non-negative, got {getattr(self, name)!r}")
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class TaskState:
-    """End-effector state read from an MJX state after the position and velocity stages.
-
-    position ``(3,)``, rotation ``(3, 3)``, jacobian ``(6, nv)``, twist ``(6,)`` = ``J dq``,
-    singular_values ``(min(6, nv),)`` of J.
-    """
-
-    position: jax.Array
-    rotation: jax.Array
-    jacobian: jax.Array
-    twist: jax.Array
-    singular_values: jax.Array
-
-    @property
-    def condition_number(self):
-        s = self.singular_values
-        return s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny)
-
-
-def task_state(arm: Arm, d: mjx.Data) -> TaskState:
-    p, R = kinematics.pose_from_data(arm, d)
-    J = kinematics.jacobian_from_data(arm, d)
-    # Singular values only: their derivative is defined even when two coincide.
-    s = jnp.linalg.svd(J, compute_uv=False)
-    return TaskState(p, R, J, J @ d.qvel, s)
-
-
 def impedance_wrench(gains: Gains, e, de):
     """``F_d + K e + B de`` ``(6,)`` for diagonal or full gains."""
     K, B = gains.matrices()
-    return gains.F_d + K @ e + B @ de
+    return gains.F_d + linalg.matvec(K, e) + linalg.matvec(B, de)
 
 
 def dls_damping(singular_values, config: LawConfig):
@@ -210,44 +176,40 @@ def dls_damping(singular_values, config: LawConfig):
     return config.max_damping**2 * (1.0 - ratio**2) ** 2
 
 
-def torque(arm: Arm, m: mjx.Model, d: mjx.Data, task: TaskState, ref, gains: Gains, config: LawConfig, rest):
+def needs(config: LawConfig, nv: int):
+    """Which optional quantities (:class:`jaximp.engine.Needs`) the law reads."""
+    from jaximp.engine import Needs
+
+    return Needs(minv_jt=config.law == "full" or nv > 6, jdot_dq=config.law == "full", gravity=config.compensation == "gravity")
+
+
+def torque(obs, ref, gains: Gains, config: LawConfig, rest):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
-      m, d: MJX model and data after ``fwd_position`` and ``fwd_velocity`` (bias forces, the
-        factorised mass matrix and body velocities are read, not recomputed).
-      task: :func:`task_state` of ``d``.
+      obs: :class:`jaximp.engine.Observation` of the state (with what :func:`needs` asks for).
       ref: reference sample ``(p_d (3,), R_d (3, 3), v_d (6,), a_d (6,))``.
       rest: ``(nv,)`` null-space rest posture (used when nv > 6).
     """
     p_d, R_d, v_d, a_d = ref
-    e = kinematics.pose_error(p_d, R_d, task.position, task.rotation)
-    de = v_d - task.twist
+    e = kinematics.pose_error(p_d, R_d, obs.position, obs.rotation)
+    de = v_d - obs.twist
     F = impedance_wrench(gains, e, de)
-    J = task.jacobian
+    J = obs.jacobian
     if config.law == "full":
-        Minv_JT = solve_m(m, d, J.T)  # (nv, 6)
-        A = J @ Minv_JT + dls_damping(task.singular_values, config) * jnp.eye(6, dtype=J.dtype)
-        jacp_dot, jacr_dot = jac_dot(m, d, task.position, arm.ee_body_id)
-        Jdot_dq = jnp.concatenate([jacp_dot.T, jacr_dot.T]) @ d.qvel
-        F = F + jnp.linalg.solve(A, a_d - Jdot_dq)
-    tau = J.T @ F + (d.qfrc_bias if config.compensation == "bias" else gravity_torque(m, d))
-    if arm.nv > 6:
-        tau = tau + _null_space_torque(m, d, J, config, rest)
+        A = J @ obs.minv_jt + dls_damping(obs.singular_values, config) * jnp.eye(6, dtype=J.dtype)
+        F = F + jnp.linalg.solve(A, a_d - obs.jdot_dq)
+    tau = linalg.rmatvec(J, F) + (obs.bias if config.compensation == "bias" else obs.gravity)
+    if J.shape[1] > 6:
+        tau = tau + _null_space_torque(obs, config, rest)
     return tau
 
 
-def gravity_torque(m: mjx.Model, d: mjx.Data):
-    """``g(q)`` ``(nv,)``: the bias force recomputed at zero joint velocity."""
-    still = mjx.com_vel(m, d.replace(qvel=jnp.zeros_like(d.qvel)))
-    return mjx.rne(m, still).qfrc_bias
-
-
-def _null_space_torque(m, d, J, config: LawConfig, rest):
+def _null_space_torque(obs, config: LawConfig, rest):
     """Posture torque projected so it produces no end-effector acceleration: ``N^T tau0`` with the
     dynamically consistent ``N = I - Jbar J``, ``Jbar = M^-1 J^T Lambda``."""
-    Minv_JT = solve_m(m, d, J.T)
-    Lambda_inv = J @ Minv_JT + 1e-6 * jnp.eye(6, dtype=J.dtype)
-    Jbar = Minv_JT @ jnp.linalg.inv(Lambda_inv)
-    tau0 = config.null_stiffness * (rest - d.qpos) - config.null_damping * d.qvel
+    J = obs.jacobian
+    Lambda_inv = J @ obs.minv_jt + 1e-6 * jnp.eye(6, dtype=J.dtype)
+    Jbar = obs.minv_jt @ jnp.linalg.inv(Lambda_inv)
+    tau0 = config.null_stiffness * (rest - obs.qpos) - config.null_damping * obs.qvel
     return tau0 - J.T @ (Jbar.T @ tau0)

@@ -109,7 +109,8 @@ class Cholesky:
 
     @staticmethod
     def _matrix(p, minimum):
-        L = jnp.zeros((6, 6), p["lower"].dtype).at[np.tril_indices(6, -1)].set(p["lower"])
+        lower = jnp.asarray(p["lower"])
+        L = jnp.zeros((6, 6), lower.dtype).at[np.tril_indices(6, -1)].set(lower)
         L = L + jnp.diag(jnp.exp(p["log_diag"]))
         return L @ L.T + minimum * jnp.eye(6, dtype=L.dtype)
 

@@ -1,13 +1,12 @@
 """The fixed-step closed loop as pure functions: ``step`` advances one control period, ``rollout``
 scans it over a reference. Nothing here is jitted; :mod:`jaximp.simulate` is the entry point.
 
-One period, at the step size of the MJX model (default 1 ms):
-  1. MJX position and velocity stages (kinematics, mass matrix and its factor, bias forces);
-  2. the law reads them (with sensor noise, on a noisy copy) and gives the commanded torque;
+One period, at the engine's step (default 1 ms; see :mod:`jaximp.engine`):
+  1. the engine observes the state (pose, Jacobian, bias forces, and what the law needs);
+  2. the law gives the commanded torque (from a noisy observation when sensor noise is on);
   3. the actuator chain (delay, dead zone, saturation) gives the applied torque;
-  4. external wrench applied at the end effector through ``xfrc_applied``;
-  5. MJX actuation, acceleration, the constraint solver (only if the model has constraints), and
-     semi-implicit Euler.
+  4. the engine advances with that torque and the external wrench at the end effector
+     (contact solved by MJX in a scene), by semi-implicit Euler.
 A step whose new state is not finite or moves faster than ``max_speed`` marks the run diverged;
 from then on the state is frozen, so the arrays hold the last finite sample, never NaN.
 """
@@ -22,7 +21,6 @@ import mujoco
 
 from jaximp import actuator as act
 from jaximp import control, kinematics, scene
-from jaximp._mjx import mjx
 from jaximp.arm import Arm
 from jaximp.result import Result
 
@@ -35,12 +33,15 @@ class SimConfig:
       law: :class:`jaximp.control.LawConfig`. actuator: :class:`jaximp.actuator.Actuator`.
       wall: a :class:`jaximp.scene.Wall` or None (no contact).
       max_speed: joint speed (rad/s or m/s) beyond which the run counts as diverged.
+      engine: ``"auto"`` (the serial-chain fast path when it covers the model and there is no
+        contact, else MJX), ``"mjx"`` or ``"chain"``.
     """
 
     law: control.LawConfig = control.LawConfig()
     actuator: act.Actuator = act.Actuator()
     wall: scene.Wall | None = None
     max_speed: float = 100.0
+    engine: str = "auto"
 
 
 def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
@@ -66,93 +67,73 @@ def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Carry:
-    """Scan state: MJX data, the delay buffer ``(delay, nv)``, and the divergence bookkeeping."""
+    """Scan state: the engine's state, the delay buffer ``(delay, nv)``, divergence bookkeeping."""
 
-    d: mjx.Data
+    state: object
     buffer: jax.Array
     alive: jax.Array
     diverged_step: jax.Array
 
 
-def initial_carry(m: mjx.Model, config: SimConfig, nv: int, q0, dq0) -> Carry:
-    d = mjx.make_data(m).replace(qpos=q0, qvel=dq0)
-    dtype = d.qpos.dtype
+def initial_carry(engine, config: SimConfig, q0, dq0) -> Carry:
     return Carry(
-        d=d,
-        buffer=jnp.zeros((config.actuator.delay, nv), dtype),
+        state=engine.init(q0, dq0),
+        buffer=jnp.zeros((config.actuator.delay, q0.shape[0]), q0.dtype),
         alive=jnp.array(True),
         diverged_step=jnp.array(-1, jnp.int32),
     )
 
 
-def _ee_wrench_to_xfrc(m: mjx.Model, d: mjx.Data, body_id: int, site_pos, wrench):
-    """``xfrc_applied`` holding ``wrench`` (6,) applied at the site point: MuJoCo applies the force
-    at the body's centre of mass, so the torque gains ``(site - com) x f``."""
-    f, t = wrench[:3], wrench[3:]
-    t = t + jnp.cross(site_pos - d.xipos[body_id], f)
-    return jnp.zeros_like(d.xfrc_applied).at[body_id].set(jnp.concatenate([f, t]))
-
-
-def step(arm: Arm, m: mjx.Model, config: SimConfig, S, key, rest, gains: control.Gains, carry: Carry, inputs):
+def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carry, inputs):
     """One control period. ``inputs = (k, (p_d, R_d, v_d, a_d), f_ext (6,))``; returns
     ``(carry, sample)`` with the sample of signals at the start of the period."""
     k, ref, f_ext = inputs
-    d0 = carry.d
-    d = mjx.fwd_velocity(m, mjx.fwd_position(m, d0))
-    task = control.task_state(arm, d)
+    needs = control.needs(config.law, engine.arm.nv)
+    obs, work = engine.observe(carry.state, needs)
     if config.actuator.noisy:
-        q_meas, dq_meas = act.sensor_noise(config.actuator, key, k, d.qpos, d.qvel)
-        d_meas = mjx.fwd_velocity(m, mjx.fwd_position(m, d.replace(qpos=q_meas, qvel=dq_meas)))
-        tau_cmd = control.torque(arm, m, d_meas, control.task_state(arm, d_meas), ref, gains, config.law, rest)
+        q_meas, dq_meas = act.sensor_noise(config.actuator, key, k, obs.qpos, obs.qvel)
+        seen, _ = engine.observe(engine.with_state(carry.state, q_meas, dq_meas), needs)
     else:
-        tau_cmd = control.torque(arm, m, d, task, ref, gains, config.law, rest)
-    limit = jnp.asarray(arm.torque_limit, d.qpos.dtype)
+        seen = obs
+    tau_cmd = control.torque(seen, ref, gains, config.law, rest)
+    limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(config.actuator, carry.buffer, tau_cmd, limit)
+    next_state, qacc, F_ext = engine.advance(work, obs, tau, f_ext)
 
-    d = d.replace(ctrl=S @ tau, xfrc_applied=_ee_wrench_to_xfrc(m, d, arm.ee_body_id, task.position, f_ext))
-    d = mjx.fwd_acceleration(m, mjx.fwd_actuation(m, d))
-    if d._impl.efc_J.size:
-        d = mjx.solve(m, d)
-        F_ext = f_ext + scene.contact_wrench(arm, d, task.position)
-    else:
-        d = d.replace(qacc=d.qacc_smooth)
-        F_ext = f_ext
-    d_next = mjx.euler(m, d)
-
-    # Divergence: freeze at the last good state (keep the incoming data, not the new one).
-    good = jnp.all(jnp.isfinite(d_next.qpos)) & jnp.all(jnp.isfinite(d_next.qvel))
-    good &= jnp.max(jnp.abs(d_next.qvel)) <= config.max_speed
+    # Divergence: freeze at the last good state (keep the incoming state, not the new one).
+    q_next, dq_next = engine.q(next_state), engine.dq(next_state)
+    good = jnp.all(jnp.isfinite(q_next)) & jnp.all(jnp.isfinite(dq_next)) & (jnp.max(jnp.abs(dq_next)) <= config.max_speed)
     alive = carry.alive & good
-    new_d = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), d_next, d0)
+    new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), next_state, carry.state)
     diverged_step = jnp.where(carry.alive & ~good, k, carry.diverged_step).astype(jnp.int32)
 
     p_d, R_d, v_d, _ = ref
     sample = dict(
-        q=d.qpos,
-        dq=d.qvel,
-        ddq=jnp.where(carry.alive, d.qacc, 0.0),
-        x=kinematics.pose_vector(task.position, task.rotation),
-        R=task.rotation,
-        dx=task.twist,
+        q=obs.qpos,
+        dq=obs.qvel,
+        ddq=jnp.where(carry.alive, qacc, 0.0),
+        x=kinematics.pose_vector(obs.position, obs.rotation),
+        R=obs.rotation,
+        dx=obs.twist,
         F_ext=F_ext,
         tau=tau,
         x_d=kinematics.pose_vector(p_d, R_d),
         R_d=R_d,
         dx_d=v_d,
-        e=kinematics.pose_error(p_d, R_d, task.position, task.rotation),
-        cond_J=task.condition_number,
+        e=kinematics.pose_error(p_d, R_d, obs.position, obs.rotation),
+        cond_J=obs.condition_number,
     )
-    return Carry(new_d, buffer, alive, diverged_step), sample
+    return Carry(new_state, buffer, alive, diverged_step), sample
 
 
 def rollout(
-    arm: Arm, m: mjx.Model, config: SimConfig, reference, gains: control.Gains, q0, dq0, f_ext, *,
+    engine, config: SimConfig, reference, gains: control.Gains, q0, dq0, f_ext, *,
     checkpoint: bool = False, truncation: int | None = None,
 ) -> Result:
     """Closed-loop run over all reference samples. Pure: jit/vmap/grad it as you like.
 
     Args:
-      arm: the arm (for a contact scene, the contact arm), ``m`` its MJX simulation model.
+      engine: from :func:`jaximp.engine.make_engine` (MJX or the serial-chain fast path).
       reference: tuple ``(time (T,), position (T, 3), rotation (T, 3, 3), velocity (T, 6),
         acceleration (T, 6))``.
       gains: unbatched :class:`jaximp.control.Gains`.
@@ -165,16 +146,15 @@ def rollout(
       a :class:`jaximp.result.Result`.
     """
     time, position, rotation, velocity, acceleration = reference
-    carry = initial_carry(m, config, arm.nv, q0, dq0)
-    S = jnp.asarray(arm.dof_to_ctrl(), carry.d.qpos.dtype)
-    rest = jnp.asarray(arm.home, carry.d.qpos.dtype)
+    carry = initial_carry(engine, config, q0, dq0)
+    rest = jnp.asarray(engine.arm.home, q0.dtype)
     key = jax.random.PRNGKey(config.actuator.seed)
 
     def body(c, inputs):
         if truncation:
             cut = inputs[0] % truncation == 0
             c = jax.tree_util.tree_map(lambda x: jnp.where(cut, jax.lax.stop_gradient(x), x), c)
-        return step(arm, m, config, S, key, rest, gains, c, inputs)
+        return step(engine, config, key, rest, gains, c, inputs)
 
     if checkpoint:
         body = jax.checkpoint(body)
@@ -183,7 +163,7 @@ def rollout(
     final, samples = jax.lax.scan(body, carry, inputs)
     return Result(
         time=time,
-        tau_limit=jnp.asarray(arm.torque_limit, carry.d.qpos.dtype),
+        tau_limit=jnp.asarray(engine.arm.torque_limit, q0.dtype),
         diverged=~final.alive,
         diverged_step=final.diverged_step,
         **samples,

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaximp import linalg
+
 # Below this |sin(angle)|, log/exp switch to Taylor series so gradients stay finite at zero.
 _SMALL = 1e-6
 
@@ -116,10 +118,12 @@ def log(R):
     R_pi = jnp.where(near_pi[..., None, None], R, half_turn)
     c_pi = jnp.where(near_pi, c, -1.0)
     B = 0.5 * (R_pi + jnp.swapaxes(R_pi, -1, -2)) - c_pi[..., None, None] * jnp.eye(3, dtype=R.dtype)
-    diag = jnp.diagonal(B, axis1=-2, axis2=-1)
-    k = jnp.argmax(diag, -1)
-    col = jnp.take_along_axis(B, k[..., None, None], axis=-1)[..., 0]
-    dk = jnp.take_along_axis(diag, k[..., None], axis=-1)
+    # Selects, not gathers: cheap under vmap.
+    d0, d1, d2 = B[..., 0, 0], B[..., 1, 1], B[..., 2, 2]
+    first = (d0 >= d1) & (d0 >= d2)
+    second = ~first & (d1 >= d2)
+    col = jnp.where(first[..., None], B[..., :, 0], jnp.where(second[..., None], B[..., :, 1], B[..., :, 2]))
+    dk = jnp.where(first, d0, jnp.where(second, d1, d2))[..., None]
     axis = col / jnp.sqrt(dk * (1.0 - c_pi)[..., None])
     axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
     sign = jnp.where(jnp.sum(axis * s, -1) < 0, -1.0, 1.0)
@@ -132,4 +136,4 @@ def orientation_error(R_d, R):
 
     Zero iff ``R == R_d``; its gradient is finite at zero error (see :func:`log`).
     """
-    return log(jnp.asarray(R_d) @ jnp.swapaxes(jnp.asarray(R), -1, -2))
+    return log(linalg.matmul_t(jnp.asarray(R_d), jnp.asarray(R)))

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import actuator as act
-from jaximp._mjx import put_model
+from jaximp.engine import ENGINES, make_engine
 from jaximp import compile as _compile
 from jaximp import control, rollout, scene
 from jaximp.arm import Arm
@@ -19,31 +19,18 @@ from jaximp.result import Result
 from jaximp.trajectory import Reference
 
 
-def sim_arm_and_model(arm: Arm, dt: float, wall: scene.Wall | None):
-    """The arm to simulate (with the scene's contact geoms) and its MJX model in the current
-    float precision, cached."""
-    return _sim_arm_and_model(arm, dt, wall, bool(jax.config.jax_enable_x64))
-
-
-@functools.lru_cache(maxsize=64)
-def _sim_arm_and_model(arm: Arm, dt: float, wall: scene.Wall | None, x64: bool):
-    del x64  # cache key: put_model makes arrays of the precision enabled now
-    sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
-    return sim_arm, put_model(rollout.sim_model(sim_arm, dt, wall is not None))
-
-
 @functools.lru_cache(maxsize=64)
 def _compiled(arm: Arm, dt: float, config: rollout.SimConfig, x64: bool, checkpoint: bool):
     del x64  # cache key: the model's float precision
-    sim_arm, m = sim_arm_and_model(arm, dt, config.wall)
+    engine = make_engine(arm, dt, config.wall, config.engine)
 
     def run(reference, gains, q0, dq0, f_ext):
-        return rollout.rollout(sim_arm, m, config, reference, gains, q0, dq0, f_ext, checkpoint=checkpoint)
+        return rollout.rollout(engine, config, reference, gains, q0, dq0, f_ext, checkpoint=checkpoint)
 
     return _compile.jit(run)
 
 
-def make_config(*, law="jt", actuator=None, scene_=None, law_config=None, max_speed=100.0) -> rollout.SimConfig:
+def make_config(*, law="jt", actuator=None, scene_=None, law_config=None, max_speed=100.0, engine="auto") -> rollout.SimConfig:
     """Build and validate a :class:`jaximp.rollout.SimConfig` from user-facing options."""
     if law_config is None:
         law_config = control.LawConfig(law=law)
@@ -57,7 +44,9 @@ def make_config(*, law="jt", actuator=None, scene_=None, law_config=None, max_sp
         raise JaximpError(f"scene must be a jaximp.Wall or None, got {scene_!r}")
     if not max_speed > 0:
         raise JaximpError(f"max_speed must be positive, got {max_speed!r}")
-    return rollout.SimConfig(law=law_config, actuator=actuator, wall=scene_, max_speed=float(max_speed))
+    if engine not in ENGINES:
+        raise JaximpError(f"unknown engine {engine!r}; choose one of {ENGINES}")
+    return rollout.SimConfig(law=law_config, actuator=actuator, wall=scene_, max_speed=float(max_speed), engine=engine)
 
 
 def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
@@ -125,6 +114,7 @@ def simulate(
     law_config: control.LawConfig | None = None,
     max_speed: float = 100.0,
     checkpoint: bool = False,
+    engine: str = "auto",
 ) -> Result:
     """Run the impedance-controlled arm along a reference at a fixed step.
 
@@ -143,6 +133,8 @@ def simulate(
       law_config: singularity and null-space options (:class:`jaximp.control.LawConfig`).
       max_speed: joint speed that flags divergence.
       checkpoint: rematerialise steps in reverse mode (for gradients of long runs).
+      engine: ``"auto"`` (the serial-chain fast path for contact-free serial arms, else MJX),
+        ``"mjx"`` or ``"chain"`` (see :mod:`jaximp.engine`).
 
     Returns:
       a :class:`jaximp.Result` of ``T`` samples.
@@ -154,7 +146,7 @@ def simulate(
       >>> ref = jaximp.quintic(start, end, 5.0, 1e-3)
       >>> res = jaximp.simulate(arm, ref, jaximp.Gains(K=[100] * 3 + [10] * 3, B=[10] * 3 + [1] * 3))
     """
-    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed)
+    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
     if not isinstance(gains, control.Gains):
         raise JaximpError(f"gains must be a jaximp.Gains, got {type(gains).__name__}")
     if gains.batch_shape and not isinstance(gains.K, jax.core.Tracer):

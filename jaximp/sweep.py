@@ -25,7 +25,8 @@ from jaximp.arm import Arm
 from jaximp.control import Gains
 from jaximp.errors import JaximpError, ResultFileError
 from jaximp.result import _atomic
-from jaximp.simulate import cast_gains, make_config, prepare_inputs, sim_arm_and_model
+from jaximp.engine import make_engine
+from jaximp.simulate import cast_gains, make_config, prepare_inputs
 from jaximp.trajectory import Reference
 
 DEFAULT_METRICS = (
@@ -138,8 +139,8 @@ def bytes_per_setting(T: int, nv: int, itemsize: int) -> int:
     return int(T * (_FLOATS_PER_STEP + 4 * nv) * itemsize)
 
 
-def _per_setting(sim_arm, m, config, names, keep, stride, F_d_metric, reference, gains, q0, dq0, f_ext):
-    r = rollout.rollout(sim_arm, m, config, reference, gains, q0, dq0, f_ext)
+def _per_setting(engine, config, names, keep, stride, F_d_metric, reference, gains, q0, dq0, f_ext):
+    r = rollout.rollout(engine, config, reference, gains, q0, dq0, f_ext)
     out = {name: _metrics.ALL[name](r) for name in names}
     if F_d_metric:
         out["contact_force_rms_error"] = _metrics.contact_force_rms_error(r, gains.F_d)
@@ -153,8 +154,8 @@ def _per_setting(sim_arm, m, config, names, keep, stride, F_d_metric, reference,
 @functools.lru_cache(maxsize=32)
 def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride: int, F_d_metric: bool, axes: tuple, n_devices: int, x64: bool):
     del x64  # cache key
-    sim_arm, m = sim_arm_and_model(arm, dt, config.wall)
-    per = functools.partial(_per_setting, sim_arm, m, config, names, keep, stride, F_d_metric)
+    engine = make_engine(arm, dt, config.wall, config.engine)
+    per = functools.partial(_per_setting, engine, config, names, keep, stride, F_d_metric)
     in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES)
     batched = jax.vmap(per, in_axes=in_axes)
     if n_devices > 1:
@@ -187,11 +188,13 @@ def sweep(
     devices: int | None = None,
     progress: bool | None = None,
     max_speed: float = 100.0,
+    engine: str = "auto",
 ) -> SweepResult:
     """Run every setting of a batched ``gains`` (leading axis ``B``) and tabulate metrics.
 
     Args:
-      arm, reference, law, scene, actuator, law_config, dt, max_speed: as in :func:`jaximp.simulate`.
+      arm, reference, law, scene, actuator, law_config, dt, max_speed, engine: as in
+        :func:`jaximp.simulate`.
       gains: batched :class:`jaximp.Gains`, ``K (B, 6)`` or ``(B, 6, 6)`` (see :mod:`jaximp.sampling`).
       q0, dq0: ``(nv,)`` shared, or ``(B, nv)`` per setting when named in ``in_axes``. Default q0:
         inverse kinematics of the first reference pose.
@@ -211,7 +214,7 @@ def sweep(
     Example:
       >>> table = sweep(arm, ref, jaximp.sampling.scaled_grid(K0, B0, np.logspace(-1, 1, 64), np.logspace(-1, 1, 64)))
     """
-    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed)
+    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
     if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:
         raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling")
     n = gains.batch_shape[0]

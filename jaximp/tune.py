@@ -26,7 +26,8 @@ from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
-from jaximp.simulate import make_config, prepare_inputs, sim_arm_and_model, simulate
+from jaximp.engine import make_engine
+from jaximp.simulate import make_config, prepare_inputs, simulate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +134,7 @@ def tune(
     arm, wall, refs, q0, dq0, f_ext, dt = _stack_scenarios(scenarios, dt)
     param = Diagonal() if param is None else param
     optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.05))
-    sim_arm, m = sim_arm_and_model(arm, dt, wall)
+    engine = make_engine(arm, dt, wall, config.engine)
 
     multistart = bool(gains0.batch_shape)
     starts = gains0.batch_shape[0] if multistart else 1
@@ -147,7 +148,7 @@ def tune(
         gains = param.gains(th, F_d)
 
         def one(ref, q, dq, f):
-            r = rollout.rollout(sim_arm, m, config, ref, gains, q, dq, f, checkpoint=checkpoint, truncation=truncation)
+            r = rollout.rollout(engine, config, ref, gains, q, dq, f, checkpoint=checkpoint, truncation=truncation)
             return objective(r, F_d)
 
         return jnp.mean(jax.vmap(one)(refs, q0, dq0, f_ext))

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 import jaximp
 from jaximp import JaximpError, control
-from jaximp._mjx import mjx
+from jaximp.engine import make_engine
 
 
 def numpy_law(arm, q, dq, ref, gains, law, config):
@@ -54,12 +54,11 @@ def test_law_matches_numpy(puma, x64, law, full_gains):
     A = rng.normal(size=(6, 6))
     K = A @ A.T + 50 * np.eye(6) if full_gains else rng.uniform(50, 500, 6)
     gains = control.Gains(K=K, B=rng.uniform(5, 20, 6), F_d=rng.normal(size=6))
-    m = puma.mjx_model
+    engines = [make_engine(puma, 1e-3, None, name) for name in ("mjx", "chain")]
 
-    @jax.jit
-    def jax_law(q, dq, ref):
-        d = mjx.fwd_velocity(m, mjx.fwd_position(m, mjx.make_data(m).replace(qpos=q, qvel=dq)))
-        return control.torque(puma, m, d, control.task_state(puma, d), ref, gains, config, jnp.asarray(puma.home))
+    def jax_law(engine, q, dq, ref):
+        obs, _ = engine.observe(engine.init(q, dq), control.needs(config, 6))
+        return control.torque(obs, ref, gains, config, jnp.asarray(puma.home))
 
     for i in range(3):
         q = puma.home + rng.uniform(-0.5, 0.5, 6)
@@ -67,17 +66,18 @@ def test_law_matches_numpy(puma, x64, law, full_gains):
         R_d = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix()
         ref = (rng.uniform(0.3, 0.6, 3), R_d, rng.normal(size=6), rng.normal(size=6))
         expected = numpy_law(puma, q, dq, ref, gains, law, config)
-        got = jax_law(jnp.asarray(q), jnp.asarray(dq), tuple(jnp.asarray(a) for a in ref))
-        np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-6)
+        for engine in engines:
+            got = jaximp.jit(jax_law, static_argnums=0)(engine, jnp.asarray(q), jnp.asarray(dq), tuple(jnp.asarray(a) for a in ref))
+            np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-6, err_msg=type(engine).__name__)
 
 
 def test_dls_damping_grows_smoothly_as_singular_value_drops():
     config = control.LawConfig(singular_threshold=0.1, max_damping=0.2)
     s = jnp.linspace(0.0, 0.2, 201)
-    lam2 = jax.vmap(lambda v: control.dls_damping(jnp.array([1.0, v]), config))(s)
+    lam2 = jax.vmap(lambda v: control.dls_damping(jnp.array([1.0, 1.0, 1.0, 1.0, 1.0, v]), config))(s)
     assert float(lam2[0]) == pytest.approx(0.04) and float(lam2[-1]) == 0.0
     assert np.all(np.diff(np.asarray(lam2)) <= 1e-12)
-    slope = jax.vmap(jax.grad(lambda v: control.dls_damping(jnp.array([1.0, v]), config)))(s)
+    slope = jax.vmap(jax.grad(lambda v: control.dls_damping(jnp.array([1.0, 1.0, 1.0, 1.0, 1.0, v]), config)))(s)
     assert np.all(np.isfinite(np.asarray(slope))) and abs(float(slope[100])) < 1e-6  # C1 at the threshold
 
 

@@ -30,12 +30,13 @@ def short_ref(duration=T_SHORT):
     return jaximp.quintic(scenario.START, scenario.END, duration, 1e-3)
 
 
-def test_steps_match_c_mujoco(arm, x64):
+@pytest.mark.parametrize("engine", ["mjx", "chain"])
+def test_steps_match_c_mujoco(arm, x64, engine):
     ref = jaximp.quintic(scenario.START, scenario.END, 0.05, 1e-3)
     f_ext = jaximp.external.step(ref.time, [5.0, -3.0, 8.0, 0.2, -0.1, 0.3], 0.01)
     gains = jaximp.Gains(K=[400, 300, 500, 20, 30, 10], B=[40, 30, 50, 2, 3, 1])
     q0 = jaximp.solve_ik(arm, scenario.START) + 0.02
-    r = jaximp.simulate(arm, ref, gains, q0=q0, dq0=np.full(6, 0.1), f_ext=f_ext).numpy()
+    r = jaximp.simulate(arm, ref, gains, q0=q0, dq0=np.full(6, 0.1), f_ext=f_ext, engine=engine).numpy()
     m = rollout.sim_model(arm, 1e-3, has_contact=False)
     d = mujoco.MjData(m)
     S = arm.dof_to_ctrl()
@@ -87,6 +88,17 @@ def test_passivity_energy_never_increases(arm, q_start):
     assert energy[-1] < 0.2 * energy[0]
     # Within float32 and semi-implicit Euler error, it never rises.
     assert np.max(np.diff(energy)) < 1e-4 * energy[0]
+
+
+def test_chain_fast_path_equals_mjx(arm, x64):
+    """The serial-chain engine against MJX over a whole run, both laws, in float64."""
+    sc = scenario.default(arm, duration=0.2)
+    q0 = jaximp.solve_ik(arm, scenario.START) + 0.02
+    for law in ("jt", "full"):
+        a = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, dq0=np.full(6, 0.2), law=law, engine="mjx").numpy()
+        b = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, dq0=np.full(6, 0.2), law=law, engine="chain").numpy()
+        for name in ("q", "dq", "ddq", "tau", "x", "dx", "cond_J"):
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), atol=1e-9, err_msg=f"{law} {name}")
 
 
 def test_default_scenario_full_law_tracks_below_1mm_and_jt_reports(arm):

@@ -13,7 +13,8 @@ import pytest
 
 import jaximp
 from jaximp import JaximpError, metrics, rollout, sampling, scenario
-from jaximp.simulate import cast_gains, sim_arm_and_model
+from jaximp.engine import make_engine
+from jaximp.simulate import cast_gains
 from jaximp.sweep import load_sweep, sweep
 
 DURATION = 0.3
@@ -123,16 +124,15 @@ def test_vmapped_step_cost_scales_with_batch(arm, setup):
     plain jax.jit (fusion emitters on) every setting costs 7x more and batching gains nothing
     (1.16x). Batching must at least halve the per-setting cost."""
     ref, q0, _ = setup
-    sim_arm, m = sim_arm_and_model(arm, 1e-3, None)
+    engine = make_engine(arm, 1e-3, None, "mjx")
     config = rollout.SimConfig()
     gains = cast_gains(jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT))
-    S = jnp.asarray(arm.dof_to_ctrl(), jnp.float32)
     rest = jnp.asarray(arm.home, jnp.float32)
     sample = (jnp.asarray(ref.position[0], jnp.float32), jnp.asarray(ref.rotation[0], jnp.float32), jnp.zeros(6), jnp.zeros(6))
 
     def one(q):
-        carry = rollout.initial_carry(m, config, arm.nv, q, jnp.zeros(6))
-        return rollout.step(sim_arm, m, config, S, jax.random.PRNGKey(0), rest, gains, carry, (0, sample, jnp.zeros(6)))[0].d.qvel
+        carry = rollout.initial_carry(engine, config, q, jnp.zeros(6))
+        return engine.dq(rollout.step(engine, config, jax.random.PRNGKey(0), rest, gains, carry, (0, sample, jnp.zeros(6)))[0].state)
 
     def per_setting_seconds(B):
         fn = jaximp.jit(jax.vmap(one))
