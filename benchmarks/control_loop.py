@@ -30,17 +30,23 @@ from jaximp.sweep import _compiled_chunk, sweep  # noqa: E402
 
 
 def jaximp_row(arm, ref, q0, B, T):
+    """B = 1: one jitted rollout (``simulate``); larger B: a sharded ``sweep`` in one chunk."""
     gains = sampling.random(B, (50, 500), (5, 50), seed=0)
+    if B == 1:
+        one = jaximp.Gains(K=gains.K[0], B=gains.B[0])
+        run = lambda: jax.block_until_ready(jaximp.simulate(arm, ref, one, q0=q0).q)  # noqa: E731
+    else:
+        run = lambda: sweep(arm, ref, gains, q0=q0, chunk=B, metrics=("rms_position_error", "peak_torque"))  # noqa: E731
     t = time.perf_counter()
-    sweep(arm, ref, gains, q0=q0, chunk=B, metrics=("rms_position_error", "peak_torque"))
+    run()
     first = time.perf_counter() - t
     best = np.inf
     for _ in range(2 if B * T >= 1e6 else 5):
         t = time.perf_counter()
-        res = sweep(arm, ref, gains, q0=q0, chunk=B, metrics=("rms_position_error", "peak_torque"))
+        res = run()
         best = min(best, time.perf_counter() - t)
     return {"B": B, "T": T, "time_s": best, "steps_per_s": B * T / best, "compile_s": max(first - best, 0.0),
-            "diverged": int(res.diverged.sum())}
+            "diverged": int(np.sum(res.diverged)) if B > 1 else 0}
 
 
 def temp_bytes(arm, ref, q0, B):
@@ -51,7 +57,8 @@ def temp_bytes(arm, ref, q0, B):
 
     config = make_config(law="jt")
     r, q, dq, f, dt = prepare_inputs(arm, ref, q0, None, None, None)
-    fn = _compiled_chunk(arm, dt, config, ("rms_position_error", "peak_torque"), "metrics", 10, False, (), len(jax.devices()),
+    devices = len(jax.devices()) if B % len(jax.devices()) == 0 else 1
+    fn = _compiled_chunk(arm, dt, config, ("rms_position_error", "peak_torque"), "metrics", 10, False, (), devices,
                          bool(jax.config.jax_enable_x64))
     g = cast_gains(sampling.random(B, (50, 500), (5, 50), seed=0))
     return int(fn.lower(r, g, jnp.asarray(q), jnp.asarray(dq), jnp.asarray(f)).compile().memory_analysis().temp_size_in_bytes)

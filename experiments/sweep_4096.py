@@ -42,8 +42,10 @@ def main():
         "best": {"K_scale": float(factors[best // n]), "B_scale": float(factors[best % n]),
                  "rms_position_error_m": float(table.metrics["rms_position_error"][best]),
                  "peak_torque_Nm": float(table.metrics["peak_torque"][best])},
-        "default_gains_rms_position_error_m": float(table.metrics["rms_position_error"][np.argmin(np.abs(factors - 1)) * n + np.argmin(np.abs(factors - 1))]),
     }
+    near = int(np.argmin(np.abs(np.log(factors))))
+    summary["near_default"] = {"K_scale": float(factors[near]), "B_scale": float(factors[near]),
+                               "rms_position_error_m": float(table.metrics["rms_position_error"][near * n + near])}
     OUT.mkdir(exist_ok=True)
     suffix = "_quick" if args.quick else ""
     table.save(OUT / f"sweep_4096{suffix}.csv")

@@ -1,10 +1,11 @@
 """Gradient tuning against a dense grid sweep on the original's default 5 s scenario.
 
 From K = diag(100, 100, 100, 10, 10, 10), B = diag(10, 10, 10, 1, 1, 1) with the "jt" law, tune
-all 12 diagonal gains for 100 Adam steps (learning rate 0.2 on the bounded log-gains) on loss =
-RMS position error (mm) + 10 x the smooth torque-limit penalty. Compare with the best point of a
-32 x 32 grid over the translational K and B scale factors in [0.1, 1000] (1024 rollouts, >10x the
-tuning's 100) under the same loss.
+all 12 diagonal gains for 100 Adam steps (learning rate 0.5 on the bounded log-gains) on loss =
+RMS position error (mm) + 10 x the smooth torque-limit penalty, with every gain kept in the box
+K in [1, 1e4], B in [0.01, 1e3] by construction. Compare with the best point of a 32 x 32 grid over
+the translational K and B scale factors in [0.1, 100] (the same box: up to K = 1e4 N/m and
+B = 1e3 N s/m; 1024 rollouts, >10x the tuning's 100) under the same loss.
 
   python experiments/tune_vs_sweep.py [--quick]
 
@@ -23,7 +24,7 @@ jax.config.update("jax_num_cpu_devices", 2)
 import numpy as np  # noqa: E402
 
 import jaximp  # noqa: E402
-from jaximp import metrics, optim, plots, scenario, sampling  # noqa: E402
+from jaximp import metrics, optim, param, plots, sampling, scenario  # noqa: E402
 from jaximp.objectives import Objective  # noqa: E402
 from jaximp.sweep import sweep  # noqa: E402
 from jaximp.tune import tune  # noqa: E402
@@ -40,14 +41,15 @@ def main():
     objective = Objective(position=1.0, torque_limit=10.0)
 
     t = time.perf_counter()
-    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.2))
-    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, progress=True)
+    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.5))
+    box = param.Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.01, 1e3))
+    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True)
     tune_time = time.perf_counter() - t
     rms_before = float(metrics.rms_position_error(tuned.before))
     rms_after = float(metrics.rms_position_error(tuned.after))
     loss_after = float(objective(tuned.after, tuned.gains.F_d))
 
-    factors = np.logspace(-1, 3, n_grid)
+    factors = np.logspace(-1, 2, n_grid)
     K_settings = [np.r_[np.full(3, f * 100.0), np.full(3, 10.0)] for f in factors]
     B_settings = [np.r_[np.full(3, f * 10.0), np.full(3, 1.0)] for f in factors]
     grid = sampling.grid(K_settings, B_settings)
@@ -61,7 +63,7 @@ def main():
 
     peak_frac = float(np.max(np.abs(tuned.after.tau) / tuned.after.tau_limit))
     summary = {
-        "scenario": f"default, {duration} s, law jt, smooth saturation",
+        "scenario": f"default, {duration} s, law jt, smooth saturation, gains box K [1, 1e4], B [0.01, 1e3]",
         "tune": {"loss_before": float(tuned.loss_history[0]), "loss_after": loss_after,
                  "rms_position_error_before_m": rms_before, "rms_position_error_after_m": rms_after,
                  "reduction": rms_before / rms_after, "rollouts": tuned.rollouts, "steps": tuned.steps,

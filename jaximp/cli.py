@@ -133,7 +133,7 @@ def _tune(args) -> int:
         jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    from jaximp import metrics, optim, plots, scenario
+    from jaximp import metrics, optim, param, plots, scenario
     from jaximp.objectives import Objective
     from jaximp.tune import tune
 
@@ -142,7 +142,8 @@ def _tune(args) -> int:
     objective = Objective(position=1.0, orientation=args.orientation_weight, torque_limit=10.0)
     optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(args.lr))
     print(f"jaximp tune: {sc.arm.name}, law {args.law}, {len(sc.reference)} steps per rollout, {args.steps} updates")
-    result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law,
+    box = param.Diagonal(K_bounds=(1.0, args.K_max), B_bounds=(0.01, args.B_max))
+    result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law, param=box,
                   patience=args.patience, progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -207,7 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full"], default="jt")
     tun.add_argument("--steps", type=int, default=100, help="update steps (default 100)")
-    tun.add_argument("--lr", type=float, default=0.05, help="Adam learning rate on the bounded log-gains")
+    tun.add_argument("--lr", type=float, default=0.2, help="Adam learning rate on the bounded log-gains (default 0.2)")
+    tun.add_argument("--K-max", type=float, default=1e4, help="largest stiffness allowed (default 1e4)")
+    tun.add_argument("--B-max", type=float, default=1e3, help="largest damping allowed (default 1e3)")
     tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")
     tun.add_argument("--orientation-weight", type=float, default=0.0, help="weight of the RMS orientation error (per deg)")
     tun.add_argument("--duration", type=float, default=5.0, help="move duration, s")

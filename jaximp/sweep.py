@@ -258,8 +258,10 @@ def sweep(
     per_bytes = bytes_per_setting(T, arm.nv, jnp.dtype(dtype).itemsize)
     if chunk is None:
         chunk = max(1, int(memory_budget // per_bytes))
-    chunk = int(min(chunk, n))
-    chunk = max(n_dev, (chunk // n_dev) * n_dev)
+    # Equal chunks (least padding), each a multiple of the device count.
+    n_chunks = -(-n // max(1, int(min(chunk, n))))
+    chunk = -(-n // n_chunks)
+    chunk = -(-chunk // n_dev) * n_dev
     if progress is None:
         progress = sys.stderr.isatty()
     log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
