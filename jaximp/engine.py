@@ -318,6 +318,9 @@ class ChainEngine:
                 w = _add(w, _scale(axis, dq[k]))
             com = _add(p_b, _mv(R_b, body["ipos"]))
             inertia = _mm(_mm(R_b, body["inertia"]), _mt(R_b))
+            # Materialise each body's state: without the barrier XLA fuses the whole chain and
+            # recomputes shared subexpressions in every consumer.
+            R_b, p_b, o, axis, com, inertia, w, dw, acc = jax.lax.optimization_barrier((R_b, p_b, o, axis, com, inertia, w, dw, acc))
             out.append(dict(R=R_b, p=p_b, o=o, axis=axis, com=com, inertia=inertia, w=w, dw=dw, acc=acc, mass=body["mass"], dof=body["dof"]))
             R, p, o_prev = R_b, p_b, o
         return out
