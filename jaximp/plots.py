@@ -36,21 +36,24 @@ def _grid(title, rows, cols, figsize=(12, 7)):
     return fig, axes
 
 
-def pose(result):
-    """1-1: desired vs actual end-effector pose."""
-    r = _np(result)
-    x, x_d = _angles_deg(r.x), _angles_deg(r.x_d)
-    fig, axes = _grid("1-1 End-effector pose: desired vs actual", 2, 3)
+def _desired_vs_actual(title, time, desired, actual, labels):
+    fig, axes = _grid(title, 2, 3)
     for i, ax in enumerate(axes.flat):
-        ax.plot(r.time, x_d[:, i], "--", label="desired")
-        ax.plot(r.time, x[:, i], label="actual")
-        ax.set_ylabel(POSE_LABELS[i])
+        ax.plot(time, desired[:, i], "--", label="desired")
+        ax.plot(time, actual[:, i], label="actual")
+        ax.set_ylabel(labels[i])
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend()
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.tight_layout()
     return fig
+
+
+def pose(result):
+    """1-1: desired vs actual end-effector pose."""
+    r = _np(result)
+    return _desired_vs_actual("1-1 End-effector pose: desired vs actual", r.time, _angles_deg(r.x_d), _angles_deg(r.x), POSE_LABELS)
 
 
 def pose_error(result):
@@ -113,17 +116,7 @@ def torques(result):
 def velocity(result):
     """2-2: end-effector twist, desired vs actual."""
     r = _np(result)
-    fig, axes = _grid("2-2 End-effector velocity: desired vs actual", 2, 3)
-    for i, ax in enumerate(axes.flat):
-        ax.plot(r.time, r.dx_d[:, i], "--", label="desired")
-        ax.plot(r.time, r.dx[:, i], label="actual")
-        ax.set_ylabel(TWIST_LABELS[i])
-        ax.grid(True, alpha=0.3)
-    axes[0, 0].legend()
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    fig.tight_layout()
-    return fig
+    return _desired_vs_actual("2-2 End-effector velocity: desired vs actual", r.time, r.dx_d, r.dx, TWIST_LABELS)
 
 
 def gains_and_force(result, gains):

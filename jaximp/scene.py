@@ -65,35 +65,18 @@ def contact_arm(arm: Arm, wall: Wall) -> Arm:
     """The arm with the wall and an end-effector contact sphere added (same joints and motors)."""
     spec = arm.spec.copy()
     site = spec.site(arm.ee_site)
-    body = site.parent
-    body.add_geom(
-        name=EE_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_SPHERE,
-        size=[wall.radius, 0, 0],
-        pos=site.pos,
-        contype=2,
-        conaffinity=0,
-        condim=wall.condim,
-        friction=[wall.friction, 0.005, 0.0001],
-        solref=list(wall.solref),
-        solimp=list(wall.solimp),
-        mass=0,
-        group=2,
+    # Both geoms carry the contact parameters (MuJoCo combines the pair's values).
+    contact = dict(
+        condim=wall.condim, friction=[wall.friction, 0.005, 0.0001], solref=list(wall.solref), solimp=list(wall.solimp)
+    )
+    site.parent.add_geom(
+        name=EE_GEOM, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[wall.radius, 0, 0], pos=site.pos,
+        contype=2, conaffinity=0, mass=0, group=2, **contact,
     )
     quat = Rotation.align_vectors([wall.normal], [[0, 0, 1]])[0].as_quat(scalar_first=True)
     spec.worldbody.add_geom(
-        name=PLANE_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[2, 2, 0.01],
-        pos=list(wall.point),
-        quat=quat.tolist(),
-        contype=0,
-        conaffinity=2,
-        condim=wall.condim,
-        friction=[wall.friction, 0.005, 0.0001],
-        solref=list(wall.solref),
-        solimp=list(wall.solimp),
-        rgba=[0.6, 0.7, 0.8, 0.5],
+        name=PLANE_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.01], pos=list(wall.point), quat=quat.tolist(),
+        contype=0, conaffinity=2, rgba=[0.6, 0.7, 0.8, 0.5], **contact,
     )
     model = spec.compile()
     return dataclasses.replace(arm, mj_model=model, spec=spec, _mjx_cache={})
