@@ -54,6 +54,13 @@ class Actuator:
         return self.noise_q > 0 or self.noise_dq > 0
 
 
+def finite_limit(limit):
+    """``(finite, safe)`` for torque limits that may hold inf: the mask of finite entries, and the
+    limits with inf replaced by 1 so that divisions by them stay finite."""
+    finite = jnp.isfinite(limit)
+    return finite, jnp.where(finite, limit, 1.0)
+
+
 def saturate(tau, limit, mode: str | None):
     """Limit ``tau (nv,)`` to ``[-limit, limit]`` (``limit`` may hold inf)."""
     if mode is None:
@@ -62,8 +69,7 @@ def saturate(tau, limit, mode: str | None):
         return jnp.clip(tau, -limit, limit)
     # Smooth: exact below SMOOTH_KNEE * limit, then a tanh knee up to the limit (C1), so torques in
     # normal operation are not distorted and the gradient beyond the limit decays instead of vanishing.
-    finite = jnp.isfinite(limit)
-    safe = jnp.where(finite, limit, 1.0)
+    finite, safe = finite_limit(limit)
     knee = SMOOTH_KNEE * safe
     width = (1.0 - SMOOTH_KNEE) * safe
     over = jnp.maximum(jnp.abs(tau) - knee, 0.0)

@@ -72,11 +72,17 @@ def _read_config(path) -> dict:
     return data
 
 
-def _simulate(args) -> int:
-    import jax
-
+def _precision(args) -> None:
+    """float64 for this command when the user asked for it with --x64 (never at import)."""
     if args.x64:
+        import jax
+
         jax.config.update("jax_enable_x64", True)
+
+
+def _simulate(args) -> int:
+    _precision(args)
+    import jax
 
     from jaximp import actuator, external, health_check, metrics, plots, scenario
     from jaximp.arm import load_arm
@@ -127,10 +133,7 @@ def _simulate(args) -> int:
 
 
 def _tune(args) -> int:
-    import jax
-
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
+    _precision(args)
     import numpy as np
 
     from jaximp import metrics, optim, param, plots, scenario

@@ -9,6 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaximp.actuator import finite_limit
 from jaximp.result import Result
 
 
@@ -83,8 +84,7 @@ def saturation_fraction(r: Result, margin: float = 1e-6):
 def torque_limit_penalty(r: Result, softness: float = 0.02):
     """Mean over samples of ``softplus((|tau| - limit) / (softness limit))^2``: about zero inside the
     limits, quadratic beyond. Joints without a finite limit contribute nothing."""
-    finite = jnp.isfinite(r.tau_limit)
-    limit = jnp.where(finite, r.tau_limit, 1.0)
+    finite, limit = finite_limit(r.tau_limit)
     excess = jax.nn.softplus((jnp.abs(r.tau) - limit) / (softness * limit))
     return jnp.mean(jnp.where(finite, excess, 0.0) ** 2)
 

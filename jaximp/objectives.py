@@ -14,6 +14,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from jaximp import metrics
+from jaximp.actuator import finite_limit
 from jaximp.errors import JaximpError
 from jaximp.result import Result
 
@@ -22,8 +23,7 @@ DEG = jnp.pi / 180
 
 
 def effort(r: Result):
-    finite = jnp.isfinite(r.tau_limit)
-    limit = jnp.where(finite, r.tau_limit, 1.0)
+    finite, limit = finite_limit(r.tau_limit)
     return jnp.sqrt(jnp.mean(jnp.where(finite, r.tau / limit, 0.0) ** 2))
 
 

@@ -79,7 +79,7 @@ def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
         raise JaximpError(f"f_ext must have shape (T, 6) = ({T}, 6) to match the reference, got {f_ext.shape}")
     if not np.all(np.isfinite(f_ext)):
         raise JaximpError("f_ext contains NaN or inf")
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = float_dtype()
     cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     ref = (cast(reference.time), cast(reference.position), cast(reference.rotation), cast(reference.velocity), cast(reference.acceleration))
     return ref, cast(q0), cast(dq0), cast(f_ext), float(dt)
@@ -94,8 +94,13 @@ def _vector(value, n: int, name: str) -> np.ndarray:
     return v
 
 
+def float_dtype():
+    """The float type of runs: float64 when the user enabled ``jax_enable_x64``, else float32."""
+    return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+
+
 def cast_gains(gains: control.Gains) -> control.Gains:
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = float_dtype()
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), gains)
 
 
