@@ -1,8 +1,9 @@
 """Gradient tuning against a dense grid sweep on the original's default 5 s scenario.
 
 From K = diag(100, 100, 100, 10, 10, 10), B = diag(10, 10, 10, 1, 1, 1) with the "jt" law, tune
-all 12 diagonal gains for 100 Adam steps (learning rate 0.5 on the bounded log-gains) on loss =
-RMS position error (mm) + 10 x the smooth torque-limit penalty, with every gain kept in the box
+all 12 diagonal gains for 100 Adam steps (learning rate 2 on the bounded log-gains, cosine-decayed
+to 0.04) on loss = RMS position error (mm) + 10 x the smooth torque-limit penalty, with every gain
+kept in the box
 K in [1, 1e4], B in [0.01, 1e3] by construction. Compare with the best point of a 32 x 32 grid over
 the translational K and B scale factors in [0.1, 100] (the same box: up to K = 1e4 N/m and
 B = 1e3 N s/m; 1024 rollouts, >10x the tuning's 100) under the same loss.
@@ -41,7 +42,7 @@ def main():
     objective = Objective(position=1.0, torque_limit=10.0)
 
     t = time.perf_counter()
-    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.5))
+    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(2.0, steps, 0.02)))
     box = param.Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.01, 1e3))
     tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True)
     tune_time = time.perf_counter() - t

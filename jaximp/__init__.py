@@ -5,7 +5,7 @@ Importing jaximp changes no global JAX setting.
 
 from jaximp import external, metrics, rotation, trajectory
 from jaximp.actuator import Actuator
-from jaximp.arm import Arm, load_arm
+from jaximp.arm import Arm, load_arm, with_payload
 from jaximp.compile import jit
 from jaximp.devices import use_cpu_cores
 from jaximp.control import Gains, LawConfig
@@ -49,4 +49,5 @@ __all__ = [
     "trajectory",
     "use_cpu_cores",
     "waypoints",
+    "with_payload",
 ]

@@ -75,6 +75,42 @@ class Arm:
         return S
 
 
+def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.05) -> Arm:
+    """The arm carrying a payload rigidly attached to its end-effector body.
+
+    The payload is a solid sphere of ``mass`` kg and ``radius`` m centred at ``com`` (m, in the
+    end-effector site's frame); it becomes part of the model, so the simulated dynamics and the
+    law's gravity/bias compensation both include it. To model a payload the controller does not
+    know, apply its weight as ``f_ext`` instead.
+
+    Example:
+      >>> heavy = with_payload(load_arm("puma560"), 2.0)
+      >>> round(float(heavy.mj_model.body_subtreemass[0] - load_arm("puma560").mj_model.body_subtreemass[0]), 6)
+      2.0
+    """
+    mass, radius = float(mass), float(radius)
+    if not (np.isfinite(mass) and mass > 0):
+        raise ArmError(f"payload mass must be a positive number of kg, got {mass!r}")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ArmError(f"payload radius must be a positive number of m, got {radius!r}")
+    com = np.asarray(com, dtype=float)
+    if com.shape != (3,) or not np.all(np.isfinite(com)):
+        raise ArmError(f"payload com must be 3 finite coordinates (m), got {com.tolist()!r}")
+    spec = arm.spec.copy()
+    parent = list(spec.bodies)[arm.ee_body_id]  # bodies are listed in id order, world first
+    site_rot = np.empty(9)
+    mujoco.mju_quat2Mat(site_rot, arm.mj_model.site_quat[arm.ee_site_id])
+    pos = arm.mj_model.site_pos[arm.ee_site_id] + site_rot.reshape(3, 3) @ com
+    inertia = 0.4 * mass * radius**2
+    parent.add_body(name="jaximp_payload", pos=pos, ipos=[0, 0, 0], mass=mass, inertia=[inertia] * 3)
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise ArmError(f"MuJoCo could not compile {arm.name} with a payload: {exc}") from exc
+    loaded = _make_arm(model, spec, Path(arm.source), arm.ee_site, arm.torque_limit)
+    return dataclasses.replace(loaded, name=f"{arm.name}+{mass:g}kg")
+
+
 def bundled_path(name: str) -> Path:
     """Path of a bundled model file ("puma560", "planar2")."""
     return Path(str(resources.files("jaximp") / "models" / f"{name}.xml"))

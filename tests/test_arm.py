@@ -182,3 +182,19 @@ def test_load_arm_bad_input(tmp_path, case, kwargs, message):
     expected = FileNotFoundError if case == "missing" else ArmError
     with pytest.raises(expected, match=message):
         jaximp.load_arm(path, **kwargs)
+
+
+def test_payload_adds_its_weight_at_the_end_effector(puma):
+    """The payload's gravity torque is J_p(com)^T m g: its weight acting at the point ``com`` in
+    the site frame; a bad mass is refused."""
+    heavy = jaximp.with_payload(puma, 2.5, com=(0.0, 0.0, 0.1))
+    q = np.array([0.3, -0.7, 0.9, 0.4, -0.6, 1.1])
+    m, d = mj_state(puma, q)
+    mh, dh = mj_state(heavy, q)
+    point = d.site_xpos[puma.ee_site_id] + d.site_xmat[puma.ee_site_id].reshape(3, 3) @ [0, 0, 0.1]
+    jacp = np.zeros((3, puma.nv))
+    mujoco.mj_jac(m, d, jacp, None, point, puma.ee_body_id)
+    np.testing.assert_allclose(dh.qfrc_bias - d.qfrc_bias, -jacp.T @ (2.5 * m.opt.gravity), atol=1e-9)
+    assert heavy.nv == puma.nv and np.array_equal(heavy.torque_limit, puma.torque_limit)
+    with pytest.raises(ArmError, match="payload mass must be a positive number of kg"):
+        jaximp.with_payload(puma, 0.0)
