@@ -15,3 +15,8 @@ class UnreachablePoseError(JaximpError):
 
 class ResultFileError(JaximpError):
     """A results file is missing, truncated, of an unknown format version, or not jaximp's."""
+
+
+class SimulationWarning(UserWarning):
+    """A run finished but something in it deserves a look: it diverged, or its Jacobian was
+    ill-conditioned for a while."""

@@ -148,6 +148,18 @@ def _from_mat(data: dict) -> dict:
     return out
 
 
+ILL_CONDITIONED = 100.0
+
+
+def ill_conditioned_windows(result: Result, threshold: float = ILL_CONDITIONED) -> list[tuple[float, float]]:
+    """``[(t_start, t_end), ...]`` (s) of the stretches where ``cond_J`` exceeded ``threshold``, for
+    one (unbatched) result. The default, 100, is ten times the PUMA 560's condition number on the
+    default scenario; near a singularity it grows without bound."""
+    time, bad = np.asarray(result.time), np.asarray(result.cond_J) > threshold
+    edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(np.int8), 0]))
+    return [(float(time[a]), float(time[b - 1])) for a, b in zip(edges[::2], edges[1::2])]
+
+
 def health_check(result: Result) -> str:
     """A table of each signal's shape, min and max, and whether the time lengths agree (the
     original's signal-health block). Returns the text."""
@@ -166,4 +178,6 @@ def health_check(result: Result) -> str:
     lines.append(f"time samples: {T}, all signals {'agree' if ok else 'DISAGREE'} in length")
     if bool(r.diverged):
         lines.append(f"DIVERGED at step {int(r.diverged_step)} (t = {float(r.time[int(r.diverged_step)]):.4f} s)")
+    for t0, t1 in ill_conditioned_windows(r):
+        lines.append(f"ill-conditioned Jacobian (cond > {ILL_CONDITIONED:g}) from t = {t0:.3f} s to {t1:.3f} s")
     return "\n".join(lines)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -13,9 +14,9 @@ from jaximp.engine import ENGINES, make_engine
 from jaximp import compile as _compile
 from jaximp import control, rollout, scene
 from jaximp.arm import Arm
-from jaximp.errors import JaximpError
+from jaximp.errors import JaximpError, SimulationWarning
 from jaximp.ik import solve_ik
-from jaximp.result import Result
+from jaximp.result import ILL_CONDITIONED, Result, ill_conditioned_windows
 from jaximp.trajectory import Reference
 
 
@@ -158,4 +159,27 @@ def simulate(
         raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
-    return fn(ref, cast_gains(gains), q0, dq0, f_ext)
+    result = fn(ref, cast_gains(gains), q0, dq0, f_ext)
+    if not isinstance(result.cond_J, jax.core.Tracer):
+        _warn(result)
+    return result
+
+
+def _warn(result: Result) -> None:
+    """Say so when a finished run diverged or passed near a singularity (the result flags both)."""
+    if bool(result.diverged):
+        step = int(result.diverged_step)
+        warnings.warn(
+            f"the simulation diverged at step {step} (t = {float(result.time[step]):.4f} s); the state is "
+            "frozen from there on (Result.diverged, Result.diverged_step): lower the gains or the step",
+            SimulationWarning, stacklevel=3,
+        )
+    windows = ill_conditioned_windows(result)
+    if windows:
+        spans = ", ".join(f"{t0:.3f}-{t1:.3f} s" for t0, t1 in windows[:5])
+        warnings.warn(
+            f"the Jacobian was ill-conditioned (condition number above {ILL_CONDITIONED:g}, at most "
+            f"{float(np.max(result.cond_J)):.3g}) during t = {spans}: the arm passed near a singularity; "
+            "see Result.cond_J",
+            SimulationWarning, stacklevel=3,
+        )

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import hashlib
 import io
 import sys
 import time
@@ -104,21 +105,23 @@ class SweepResult:
                 writer.writerow([int(v) if isinstance(v, (bool, np.bool_)) else v for v in row])
             _atomic(path, lambda f: f.write(buf.getvalue().encode()))
         elif path.suffix == ".npz":
-            arrays = {f"metric_{k}": np.asarray(v) for k, v in self.metrics.items()}
-            arrays.update(
-                K=np.asarray(self.gains.K), B=np.asarray(self.gains.B), F_d=np.asarray(self.gains.F_d),
-                diverged=np.asarray(self.diverged), diverged_step=np.asarray(self.diverged_step),
-                format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION),
-            )
-            _atomic(path, lambda f: np.savez(f, **arrays))
+            self._save_npz(path)
         else:
             raise JaximpError(f"cannot save a sweep as {path.suffix!r}; use .csv or .npz")
         return path
 
 
-def load_sweep(path) -> SweepResult:
-    """Read a sweep saved as ``.npz`` by :meth:`SweepResult.save`."""
-    path = Path(path)
+    def _save_npz(self, path: Path, **extra) -> None:
+        arrays = {f"metric_{k}": np.asarray(v) for k, v in self.metrics.items()}
+        arrays.update(
+            K=np.asarray(self.gains.K), B=np.asarray(self.gains.B), F_d=np.asarray(self.gains.F_d),
+            diverged=np.asarray(self.diverged), diverged_step=np.asarray(self.diverged_step),
+            format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION), **extra,
+        )
+        _atomic(path, lambda f: np.savez(f, **arrays))
+
+
+def _read_npz(path: Path) -> dict:
     if not path.is_file():
         raise ResultFileError(f"no sweep file at {str(path)!r}")
     try:
@@ -130,8 +133,45 @@ def load_sweep(path) -> SweepResult:
         raise ResultFileError(f"{path} is not a jaximp sweep (no format tag {FORMAT!r})")
     if int(data["format_version"]) != FORMAT_VERSION:
         raise ResultFileError(f"{path} has sweep format version {int(data['format_version'])}; this jaximp reads {FORMAT_VERSION}")
+    return data
+
+
+def _from_arrays(data: dict) -> SweepResult:
     metrics = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
     return SweepResult(Gains(K=data["K"], B=data["B"], F_d=data["F_d"]), metrics, data["diverged"], data["diverged_step"])
+
+
+def load_sweep(path) -> SweepResult:
+    """Read a sweep saved as ``.npz`` by :meth:`SweepResult.save`, or the settings finished so far
+    in the ``save_to`` file of an interrupted :func:`sweep`."""
+    return _from_arrays(_read_npz(Path(path)))
+
+
+def _fingerprint(arm: Arm, config, names, dt, arrays) -> str:
+    """Hash of everything that determines a sweep's results, so a resumed sweep can check that the
+    file it continues holds the same sweep."""
+    h = hashlib.sha256(repr((arm.name, config, names, float(dt))).encode())
+    m = arm.mj_model
+    for a in (m.body_mass, m.body_inertia, m.body_pos, m.body_ipos, m.jnt_axis, m.dof_armature, m.dof_damping, *arrays):
+        a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _resume(path: Path, fingerprint: str, n: int):
+    """Finished outputs (as the chunk loop produces them) from an earlier run's ``save_to`` file."""
+    if not path.exists():
+        return None
+    data = _read_npz(path)
+    if str(data.get("fingerprint", "")) != fingerprint or int(data.get("total", -1)) != n:
+        raise JaximpError(
+            f"{path} holds a different sweep (other gains, reference, arm or options); delete it or "
+            "pass another save_to to start afresh"
+        )
+    out = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
+    out.update(diverged=data["diverged"], diverged_step=data["diverged_step"])
+    return out
 
 
 def bytes_per_setting(T: int, nv: int, itemsize: int) -> int:
@@ -186,7 +226,8 @@ def sweep(
     keep: str = "metrics",
     stride: int = 10,
     devices: int | None = None,
-    progress: bool | None = None,
+    progress=None,
+    save_to=None,
     max_speed: float = 100.0,
     engine: str = "auto",
 ) -> SweepResult:
@@ -206,7 +247,12 @@ def sweep(
       metrics: names from :data:`jaximp.metrics.ALL`.
       keep: ``"metrics"``, or ``"trajectories"`` to also return every ``stride``-th sample.
       devices: how many of ``jax.devices()`` to shard across (default all).
-      progress: a progress line per chunk on stderr (default: when stderr is a terminal).
+      progress: a progress line per chunk on stderr (default: when stderr is a terminal), or a
+        callable ``progress(done, total)`` called after each chunk.
+      save_to: a ``.npz`` path. The settings finished so far are written there atomically after
+        every chunk, so an interrupted sweep loses at most one chunk; called again with the same
+        arguments, ``sweep`` continues from that file (and checks that it holds the same sweep).
+        :func:`load_sweep` reads it, finished or not. Needs ``keep="metrics"``.
 
     Returns:
       a :class:`SweepResult`.
@@ -262,9 +308,10 @@ def sweep(
     n_chunks = -(-n // max(1, int(min(chunk, n))))
     chunk = -(-n // n_chunks)
     chunk = -(-chunk // n_dev) * n_dev
+    report = progress if callable(progress) else (lambda done, total: None)
     if progress is None:
         progress = sys.stderr.isatty()
-    log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    log = (lambda msg: print(msg, file=sys.stderr)) if progress is True else (lambda msg: None)
     log(f"sweep: {n} settings, {T} steps, ~{per_bytes / 1e6:.1f} MB per setting -> chunks of {chunk} on {n_dev} device(s)")
 
     names = tuple(metrics)
@@ -272,8 +319,20 @@ def sweep(
     fn = _compiled_chunk(arm, dt, config, names, keep, stride, F_d_metric, tuple(sorted(in_axes)), n_dev, bool(jax.config.jax_enable_x64))
     gains_np = jax.tree_util.tree_map(np.asarray, gains)
     outputs = []
+    if save_to is not None:
+        save_to = Path(save_to)
+        if save_to.suffix != ".npz" or keep != "metrics":
+            raise JaximpError(f"save_to must be a .npz path and needs keep='metrics', got {str(save_to)!r} with keep={keep!r}")
+        inputs = [gains_np.K, gains_np.B, gains_np.F_d, *jax.tree_util.tree_leaves(ref)]
+        inputs += [per_setting_inputs[k] if k in in_axes else shared[k] for k in SCENARIO_AXES]
+        fingerprint = _fingerprint(arm, config, names, dt, inputs)
+        earlier = _resume(save_to, fingerprint, n)
+        if earlier is not None:
+            outputs.append(earlier)
+            log(f"sweep: resuming from {save_to}, {len(earlier['diverged'])}/{n} settings done")
+    done = len(outputs[0]["diverged"]) if outputs else 0
     start = time.perf_counter()
-    for lo in range(0, n, chunk):
+    for lo in range(done, n, chunk):
         idx = np.arange(lo, lo + chunk)
         idx = np.where(idx < n, idx, lo)  # pad the last chunk with copies of its first setting
         g = cast_gains(jax.tree_util.tree_map(lambda a: a[idx], gains_np))
@@ -281,15 +340,22 @@ def sweep(
         out = jax.tree_util.tree_map(np.asarray, fn(*args))
         valid = min(chunk, n - lo)
         outputs.append(jax.tree_util.tree_map(lambda a: a[:valid], out))
-        log(f"sweep: {min(lo + chunk, n)}/{n} settings, {time.perf_counter() - start:.1f} s")
-    wall = time.perf_counter() - start
+        done = lo + valid
+        if save_to is not None:
+            partial = _table(jax.tree_util.tree_map(lambda a: a[:done], gains_np), outputs, 0.0)
+            partial._save_npz(save_to, fingerprint=np.array(fingerprint), total=np.array(n))
+        log(f"sweep: {done}/{n} settings, {time.perf_counter() - start:.1f} s")
+        report(done, n)
+    return _table(gains_np, outputs, time.perf_counter() - start)
+
+
+def _table(gains: Gains, outputs: list, wall_time: float) -> SweepResult:
     merged = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *outputs)
-    table = {k: merged[k] for k in merged if k not in ("diverged", "diverged_step", "trajectories")}
     return SweepResult(
-        gains=gains_np,
-        metrics=table,
+        gains=gains,
+        metrics={k: merged[k] for k in merged if k not in ("diverged", "diverged_step", "trajectories")},
         diverged=merged["diverged"],
         diverged_step=merged["diverged_step"],
         trajectories=merged.get("trajectories"),
-        wall_time=wall,
+        wall_time=wall_time,
     )

@@ -1,14 +1,12 @@
 """The notebooks in experiments/notebooks run top to bottom in a fresh kernel (with JAXIMP_QUICK=1,
 which shrinks their moves, grids and step counts), and are committed without outputs."""
 
-import os
 import shutil
 from pathlib import Path
 
+import nbclient
+import nbformat
 import pytest
-
-nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "experiments" / "notebooks").glob("*.ipynb"))
 

@@ -233,3 +233,67 @@ def test_mat_file_loads_in_octave(arm, q_start, tmp_path):
     sizes, fmt, q_last = line.rsplit("|", 2)[0], line.split("|")[-2], float(line.split("|")[-1])
     assert sizes == "301 1|301 6|301 6|301 6|301 6|301 6"
     assert fmt == "jaximp-result" and q_last == pytest.approx(float(r.q[-1, 1]), rel=1e-6)
+
+
+def _joint_space_reference(arm, qa, qb, duration, dt=1e-3):
+    """The end-effector poses (C MuJoCo forward kinematics) along a quintic joint-space move."""
+    time = np.arange(round(duration / dt)) * dt
+    s = time / time[-1]
+    s = 10 * s**3 - 15 * s**4 + 6 * s**5
+    m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
+    pos, rot = [], []
+    for q in qa + s[:, None] * (qb - qa):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        pos.append(d.site_xpos[arm.ee_site_id].copy())
+        rot.append(d.site_xmat[arm.ee_site_id].reshape(3, 3).copy())
+    return jaximp.from_arrays(time, np.array(pos), np.array(rot))
+
+
+def test_wrist_singularity_is_crossed_without_torque_blow_up_and_reported(arm, q_start):
+    """The reference sweeps q5 from +0.25 to -0.25 rad through the PUMA's wrist singularity (q5 = 0,
+    joints 4 and 6 aligned). The "full" law's damped least squares keeps the torques within the
+    motor limits; the result reports the condition number, and a warning names the window."""
+    qa, qb = q_start.copy(), q_start.copy()
+    qa[4], qb[4] = 0.25, -0.25
+    ref = _joint_space_reference(arm, qa, qb, 1.0)
+    gains = jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT)
+    with pytest.warns(jaximp.SimulationWarning, match=r"ill-conditioned .* during t = 0\.\d+-0\.\d+ s") as record:
+        r = jaximp.simulate(arm, ref, gains, q0=qa, law="full", actuator=jaximp.Actuator(saturation=None)).numpy()
+    assert not r.diverged and np.all(np.isfinite(r.tau))
+    assert np.max(np.abs(r.tau) / r.tau_limit) < 1.0
+    assert r.cond_J.max() > 1e3 and r.cond_J[0] < 50
+    (t0, t1), = jaximp.result.ill_conditioned_windows(r)
+    assert t0 < 0.5 < t1 and t1 - t0 < 0.5
+    assert str(t0)[:4] in str(record[0].message)
+    assert "ill-conditioned Jacobian" in jaximp.health_check(r)
+
+
+@pytest.fixture(scope="module")
+def default_metrics_f32(arm, q_start):
+    sc = scenario.default(arm)
+    return {law: metrics.summary(jaximp.simulate(arm, sc.reference, sc.gains, q0=q_start, law=law)) for law in ("jt", "full")}
+
+
+def test_float32_and_float64_agree_on_the_default_scenario(arm, q_start, default_metrics_f32, x64):
+    """The stated precision of the default (float32) runs on the 5 s default scenario: "jt" metrics
+    within 2e-4 relative of float64 (measured: <= 7e-5); with "full" the errors are micrometres,
+    where float32 resolves about 1e-7 m, so they agree to 1e-6 m absolute, torques to 1e-6 relative."""
+    sc = scenario.default(arm)
+    for law, f32 in default_metrics_f32.items():
+        f64 = metrics.summary(jaximp.simulate(arm, sc.reference, sc.gains, q0=q_start, law=law))
+        for name, value in f64.items():
+            if law == "jt" or "torque" in name or name == "saturation_fraction":
+                np.testing.assert_allclose(f32[name], value, rtol=2e-4, atol=1e-30, err_msg=f"{law} {name}")
+            else:
+                np.testing.assert_allclose(f32[name], value, atol=1e-6, err_msg=f"{law} {name}")
+
+
+def test_runs_are_deterministic_for_the_same_inputs_and_seed(arm, q_start):
+    ref = short_ref()
+    gains = jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT)
+    noisy = [jaximp.simulate(arm, ref, gains, q0=q_start, actuator=jaximp.Actuator(noise_q=1e-4, seed=seed)).numpy()
+             for seed in (3, 3, 4)]
+    np.testing.assert_array_equal(noisy[0].q, noisy[1].q)
+    np.testing.assert_array_equal(noisy[0].tau, noisy[1].tau)
+    assert not np.array_equal(noisy[0].q, noisy[2].q)

@@ -172,3 +172,44 @@ def test_sharded_sweep_equals_unsharded(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert "SHARDED_OK" in out.stdout, out.stderr[-3000:]
+
+
+def test_killed_sweep_resumes_to_the_uninterrupted_table(arm, setup, tmp_path):
+    """A sweep killed (SIGKILL) after two of its three chunks keeps them in its save_to file;
+    the same call then runs only the last chunk, and the table equals an uninterrupted run's."""
+    path = tmp_path / "sweep.npz"
+    script = textwrap.dedent(
+        f"""
+        import os, signal
+        import jaximp
+        from jaximp import sampling, scenario
+        from jaximp.sweep import sweep
+        arm = scenario.default_arm()
+        ref = jaximp.quintic(scenario.START, scenario.END, {DURATION}, 1e-3)
+        q0 = jaximp.solve_ik(arm, scenario.START)
+        g = sampling.scaled_grid(scenario.K_DEFAULT, scenario.B_DEFAULT, [0.3, 1.0, 3.0], [0.5, 2.0])
+        def kill_after_two_chunks(done, total):
+            if done == 4:
+                os.kill(os.getpid(), signal.SIGKILL)
+        sweep(arm, ref, g, q0=q0, chunk=2, save_to={str(path)!r}, progress=kill_after_two_chunks)
+        print("NOT_KILLED")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert out.returncode == -9 and "NOT_KILLED" not in out.stdout, out.stderr[-3000:]
+    ref, q0, gains = setup
+    partial = load_sweep(path)
+    assert len(partial) == 4
+
+    calls = []
+    resumed = sweep(arm, ref, gains, q0=q0, chunk=2, save_to=path, progress=lambda done, total: calls.append(done))
+    assert calls == [6]
+    whole = sweep(arm, ref, gains, q0=q0, chunk=2)
+    for name in whole.metrics:
+        np.testing.assert_array_equal(resumed.metrics[name], whole.metrics[name])
+        np.testing.assert_array_equal(load_sweep(path).metrics[name], whole.metrics[name])
+    np.testing.assert_array_equal(resumed.diverged_step, whole.diverged_step)
+
+    other = sampling.scaled_grid(scenario.K_DEFAULT, scenario.B_DEFAULT, [0.3, 1.0, 3.0], [0.5, 2.5])
+    with pytest.raises(JaximpError, match="holds a different sweep"):
+        sweep(arm, ref, other, q0=q0, chunk=2, save_to=path)

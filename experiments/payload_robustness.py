@@ -1,0 +1,87 @@
+"""Robustness of tuned gains across payloads, on the original's default 5 s scenario.
+
+  python experiments/payload_robustness.py [--quick]
+
+Takes the gains of experiments/results/tune_vs_sweep.json (run experiments/tune_vs_sweep.py
+first): the original gains, the gradient-tuned gains and the grid's best gains, all found without a
+payload. Runs each with a payload of 0-5 kg at the end-effector site, two ways: "known", the
+payload is part of the model (jaximp.with_payload), so the gravity and bias compensation include
+it; "unknown", the controller's model has no payload and its weight acts as an external force at
+the end effector (its inertia neglected). Writes experiments/results/payload_robustness.json and
+payload_robustness.png.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaximp  # noqa: E402
+from jaximp import scenario  # noqa: E402
+from jaximp.sweep import sweep  # noqa: E402
+
+OUT = Path(__file__).parent / "results"
+METRICS = ("rms_position_error", "peak_torque")
+
+
+def gain_sets(tuned: dict, K0, B0) -> dict:
+    scale = np.r_[np.ones(3), np.zeros(3)]
+    K_grid = K0 * (1 + scale * (tuned["grid"]["best_K_scale"] - 1))
+    B_grid = B0 * (1 + scale * (tuned["grid"]["best_B_scale"] - 1))
+    return {"original": (K0, B0), "tuned": (np.asarray(tuned["tune"]["K"]), np.asarray(tuned["tune"]["B"])),
+            "grid best": (K_grid, B_grid)}
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="1 s move, payloads 0 and 2 kg")
+    args = parser.parse_args()
+    suffix = "_quick" if args.quick else ""
+    source = OUT / f"tune_vs_sweep{suffix}.json"
+    if not source.exists():
+        raise SystemExit(f"{source} is missing: run experiments/tune_vs_sweep.py{' --quick' if args.quick else ''} first")
+    duration, payloads = (1.0, [0.0, 2.0]) if args.quick else (scenario.DURATION, [0.0, 1.0, 2.0, 3.0, 5.0])
+    sc = scenario.default(duration=duration)
+    sets = gain_sets(json.loads(source.read_text()), np.asarray(sc.gains.K), np.asarray(sc.gains.B))
+    names = list(sets)
+    batch = jaximp.Gains(K=np.stack([sets[n][0] for n in names]), B=np.stack([sets[n][1] for n in names]))
+    q0 = jaximp.solve_ik(sc.arm, scenario.START)
+    T = len(sc.reference)
+
+    rows = []
+    for m in payloads:
+        arm = jaximp.with_payload(sc.arm, m) if m > 0 else sc.arm
+        known = sweep(arm, sc.reference, batch, q0=q0, metrics=METRICS)
+        weight = np.zeros((len(names), T, 6))
+        weight[:, :, 2] = m * sc.arm.mj_model.opt.gravity[2]
+        unknown = sweep(sc.arm, sc.reference, batch, q0=q0, f_ext=weight, in_axes=("f_ext",), metrics=METRICS)
+        for i, name in enumerate(names):
+            for model, table in (("known", known), ("unknown", unknown)):
+                rows.append({"payload_kg": m, "gains": name, "payload": model, "diverged": bool(table.diverged[i]),
+                             **{k: float(table.metrics[k][i]) for k in METRICS}})
+                print(f"{m:4.1f} kg {model:8s} {name:10s} RMS {1e3 * rows[-1]['rms_position_error']:9.4f} mm, "
+                      f"peak torque {rows[-1]['peak_torque']:6.1f} N m{'  DIVERGED' if rows[-1]['diverged'] else ''}")
+
+    OUT.mkdir(exist_ok=True)
+    (OUT / f"payload_robustness{suffix}.json").write_text(json.dumps(rows, indent=2) + "\n")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, model in zip(axes, ("known", "unknown")):
+        for name in names:
+            sel = [r for r in rows if r["gains"] == name and r["payload"] == model]
+            ax.semilogy([r["payload_kg"] for r in sel], [1e3 * r["rms_position_error"] for r in sel], "o-", label=name)
+        ax.set(title=f"payload {model} to the compensation", xlabel="payload (kg)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("RMS position error (mm)")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(OUT / f"payload_robustness{suffix}.png", dpi=90)
+
+
+if __name__ == "__main__":
+    main()
