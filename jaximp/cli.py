@@ -143,12 +143,17 @@ def _tune(args) -> int:
     sc = scenario.default(duration=args.duration, dt=args.dt)
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     objective = Objective(position=1.0, orientation=args.orientation_weight, torque_limit=10.0)
-    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(args.lr))
+    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.02)))
     print(f"jaximp tune: {sc.arm.name}, law {args.law}, {len(sc.reference)} steps per rollout, {args.steps} updates")
     box = param.Diagonal(K_bounds=(1.0, args.K_max), B_bounds=(0.01, args.B_max))
-    result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law, param=box,
-                  patience=args.patience, progress=True)
     out = Path(args.out)
+    state = out / "tune_state.npz"
+    if state.exists() and not args.resume:
+        state.unlink()  # a fresh run; --resume keeps it
+    elif args.resume and not state.exists():
+        raise JaximpError(f"--resume: no saved run at {state}")
+    result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law, param=box,
+                  patience=args.patience, progress=True, save_to=state)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
@@ -164,7 +169,7 @@ def _tune(args) -> int:
                       ("tune_before_after", plots.before_after(result.before, result.after))):
         fig.savefig(out / f"{name}.png", dpi=100)
     print(f"RMS position error {before * 1e3:.4g} mm -> {after * 1e3:.4g} mm in {result.steps} steps ({result.wall_time:.1f} s)")
-    print(f"wrote gains.json, history.json and 3 figures to {out}/")
+    print(f"wrote gains.json, history.json, tune_state.npz and 3 figures to {out}/")
     return 0
 
 
@@ -211,10 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full"], default="jt")
     tun.add_argument("--steps", type=int, default=100, help="update steps (default 100)")
-    tun.add_argument("--lr", type=float, default=0.2, help="Adam learning rate on the bounded log-gains (default 0.2)")
+    tun.add_argument("--lr", type=float, default=2.0,
+                     help="initial Adam learning rate on the bounded log-gains, cosine-decayed to 2%% (default 2)")
     tun.add_argument("--K-max", type=float, default=1e4, help="largest stiffness allowed (default 1e4)")
     tun.add_argument("--B-max", type=float, default=1e3, help="largest damping allowed (default 1e3)")
     tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")
+    tun.add_argument("--resume", action="store_true",
+                     help="continue an interrupted run from OUT/tune_state.npz (saved every 10 steps)")
     tun.add_argument("--orientation-weight", type=float, default=0.0, help="weight of the RMS orientation error (per deg)")
     tun.add_argument("--duration", type=float, default=5.0, help="move duration, s")
     tun.add_argument("--dt", type=float, default=1e-3)

@@ -8,8 +8,6 @@ reference, the pose error, the Jacobian condition number and the divergence flag
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import jax
 import numpy as np
 
 from jaximp.errors import ResultFileError
+from jaximp.files import atomic_write
 
 FORMAT = "jaximp-result"
 FORMAT_VERSION = 1
@@ -68,35 +67,17 @@ class Result:
         if path.suffix == ".npz":
             arrays["format"] = np.array(FORMAT)
             arrays["format_version"] = np.array(FORMAT_VERSION)
-            _atomic(path, lambda f: np.savez(f, **arrays))
+            atomic_write(path, lambda f: np.savez(f, **arrays))
         elif path.suffix == ".mat":
             import scipy.io
 
             arrays = {k: (v.astype(np.float64) if v.dtype == bool else v) for k, v in arrays.items()}
             arrays["format"] = FORMAT
             arrays["format_version"] = float(FORMAT_VERSION)
-            _atomic(path, lambda f: scipy.io.savemat(f, arrays, oned_as="column", do_compression=True))
+            atomic_write(path, lambda f: scipy.io.savemat(f, arrays, oned_as="column", do_compression=True))
         else:
             raise ValueError(f"cannot save a result as {path.suffix!r}; use .npz or .mat")
         return path
-
-
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        # mkstemp makes the file private (0600); give it the usual permissions of a new file.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_result(path) -> Result:

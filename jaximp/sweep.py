@@ -7,7 +7,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
-import hashlib
 import io
 import sys
 import time
@@ -25,7 +24,7 @@ from jaximp import rollout
 from jaximp.arm import Arm
 from jaximp.control import Gains
 from jaximp.errors import JaximpError, ResultFileError
-from jaximp.result import _atomic
+from jaximp.files import atomic_write, fingerprint
 from jaximp.engine import make_engine
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 from jaximp.trajectory import Reference
@@ -103,7 +102,7 @@ class SweepResult:
             writer.writerow(cols)
             for row in zip(*cols.values()):
                 writer.writerow([int(v) if isinstance(v, (bool, np.bool_)) else v for v in row])
-            _atomic(path, lambda f: f.write(buf.getvalue().encode()))
+            atomic_write(path, lambda f: f.write(buf.getvalue().encode()))
         elif path.suffix == ".npz":
             self._save_npz(path)
         else:
@@ -118,7 +117,7 @@ class SweepResult:
             diverged=np.asarray(self.diverged), diverged_step=np.asarray(self.diverged_step),
             format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION), **extra,
         )
-        _atomic(path, lambda f: np.savez(f, **arrays))
+        atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def _read_npz(path: Path) -> dict:
@@ -145,18 +144,6 @@ def load_sweep(path) -> SweepResult:
     """Read a sweep saved as ``.npz`` by :meth:`SweepResult.save`, or the settings finished so far
     in the ``save_to`` file of an interrupted :func:`sweep`."""
     return _from_arrays(_read_npz(Path(path)))
-
-
-def _fingerprint(arm: Arm, config, names, dt, arrays) -> str:
-    """Hash of everything that determines a sweep's results, so a resumed sweep can check that the
-    file it continues holds the same sweep."""
-    h = hashlib.sha256(repr((arm.name, config, names, float(dt))).encode())
-    m = arm.mj_model
-    for a in (m.body_mass, m.body_inertia, m.body_pos, m.body_ipos, m.jnt_axis, m.dof_armature, m.dof_damping, *arrays):
-        a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
-        h.update(repr(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 def _resume(path: Path, fingerprint: str, n: int):
@@ -325,8 +312,8 @@ def sweep(
             raise JaximpError(f"save_to must be a .npz path and needs keep='metrics', got {str(save_to)!r} with keep={keep!r}")
         inputs = [gains_np.K, gains_np.B, gains_np.F_d, *jax.tree_util.tree_leaves(ref)]
         inputs += [per_setting_inputs[k] if k in in_axes else shared[k] for k in SCENARIO_AXES]
-        fingerprint = _fingerprint(arm, config, names, dt, inputs)
-        earlier = _resume(save_to, fingerprint, n)
+        fp = fingerprint(arm, (config, names, float(dt)), inputs)
+        earlier = _resume(save_to, fp, n)
         if earlier is not None:
             outputs.append(earlier)
             log(f"sweep: resuming from {save_to}, {len(earlier['diverged'])}/{n} settings done")
@@ -343,7 +330,7 @@ def sweep(
         done = lo + valid
         if save_to is not None:
             partial = _table(jax.tree_util.tree_map(lambda a: a[:done], gains_np), outputs, 0.0)
-            partial._save_npz(save_to, fingerprint=np.array(fingerprint), total=np.array(n))
+            partial._save_npz(save_to, fingerprint=np.array(fp), total=np.array(n))
         log(f"sweep: {done}/{n} settings, {time.perf_counter() - start:.1f} s")
         report(done, n)
     return _table(gains_np, outputs, time.perf_counter() - start)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from pathlib import Path
 from typing import Sequence
 
 import jax
@@ -21,7 +22,8 @@ from jaximp import compile as _compile
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import Gains
-from jaximp.errors import JaximpError
+from jaximp.errors import JaximpError, ResultFileError
+from jaximp.files import atomic_write, fingerprint
 from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
@@ -62,6 +64,65 @@ class TuneResult:
     wall_time: float
 
 
+FORMAT = "jaximp-tune-state"
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass
+class _RunState:
+    """What :func:`tune` needs to continue a run: the optimiser's pytrees and the histories."""
+
+    theta: object
+    opt_state: object
+    best_theta: object
+    best_loss: np.ndarray
+    losses: list = dataclasses.field(default_factory=list)
+    norms: list = dataclasses.field(default_factory=list)
+    Ks: list = dataclasses.field(default_factory=list)
+    Bs: list = dataclasses.field(default_factory=list)
+    nonfinite: int = 0
+    since_best: int = 0
+    elapsed: float = 0.0
+
+    TREES = ("theta", "opt_state", "best_theta")
+    HISTORIES = ("losses", "norms", "Ks", "Bs")
+
+    def save(self, path: Path, fp: str) -> None:
+        arrays = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION), "fingerprint": np.array(fp),
+                  "best_loss": self.best_loss, "nonfinite": np.array(self.nonfinite),
+                  "since_best": np.array(self.since_best), "elapsed": np.array(self.elapsed)}
+        for name in self.TREES:
+            for i, leaf in enumerate(jax.tree_util.tree_leaves(getattr(self, name))):
+                arrays[f"{name}_{i}"] = np.asarray(leaf)
+        for name in self.HISTORIES:
+            arrays[name] = np.stack(getattr(self, name))
+        atomic_write(path, lambda f: np.savez(f, **arrays))
+
+    @classmethod
+    def load(cls, path: Path, fp: str, template: "_RunState") -> "_RunState":
+        """The saved state, its pytrees rebuilt on the structure (and dtype) of ``template``'s."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as exc:
+            raise ResultFileError(f"{path} is truncated or not a readable .npz file: {exc}") from exc
+        if str(data.get("format", "")) != FORMAT or int(data.get("format_version", -1)) != FORMAT_VERSION:
+            raise ResultFileError(f"{path} is not a jaximp tuning state (format {FORMAT!r} version {FORMAT_VERSION})")
+        if str(data["fingerprint"]) != fp:
+            raise JaximpError(f"{path} holds a different tuning run (other scenarios, gains, objective or options); "
+                              "delete it or pass another save_to to start afresh")
+        trees = {}
+        for name in cls.TREES:
+            leaves, treedef = jax.tree_util.tree_flatten(getattr(template, name))
+            saved = [data.get(f"{name}_{i}") for i in range(len(leaves))]
+            if any(s is None or s.shape != np.shape(leaf) for s, leaf in zip(saved, leaves)) or f"{name}_{len(leaves)}" in data:
+                raise JaximpError(f"{path} was written with another optimiser or parameterisation; resume with the same ones")
+            trees[name] = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(s, jnp.result_type(leaf)) for s, leaf in zip(saved, leaves)])
+        histories = {name: list(data[name]) for name in cls.HISTORIES}
+        return cls(**trees, best_loss=data["best_loss"], **histories, nonfinite=int(data["nonfinite"]),
+                   since_best=int(data["since_best"]), elapsed=float(data["elapsed"]))
+
+
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
     arm, wall = scenarios[0].arm, scenarios[0].wall
     lengths = {len(s.reference) for s in scenarios}
@@ -94,7 +155,9 @@ def tune(
     truncation: int | None = None,
     patience: int | None = None,
     min_improvement: float = 1e-4,
-    progress: bool | None = None,
+    progress=None,
+    save_to=None,
+    save_every: int = 10,
 ) -> TuneResult:
     """Tune impedance gains by gradient descent through the rollout.
 
@@ -114,6 +177,11 @@ def tune(
       patience: stop when the best loss has not improved by ``min_improvement`` (relative) for
         this many steps.
       progress: a line per step (loss, best, gradient norm) on stderr; default when a terminal.
+        Or a callable ``progress(step, steps, best_loss)`` called after each step.
+      save_to: a ``.npz`` path where the run's state (parameters, optimiser state, best so far,
+        histories) is written atomically every ``save_every`` steps and at the end. Called again
+        with the same arguments (and optimiser), ``tune`` resumes from it, after checking that it
+        holds the same run; ``steps`` may be raised to continue a finished one.
 
     Returns:
       a :class:`TuneResult`.
@@ -129,6 +197,10 @@ def tune(
         raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
     if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
+    if not (isinstance(save_every, int) and save_every >= 1):
+        raise JaximpError(f"save_every must be a positive integer, got {save_every!r}")
+    if save_to is not None and Path(save_to).suffix != ".npz":
+        raise JaximpError(f"save_to must be a .npz path, got {str(save_to)!r}")
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall)
     arm, wall, refs, q0, dq0, f_ext, dt = _stack_scenarios(scenarios, dt)
@@ -164,15 +236,29 @@ def tune(
     step_fn = _compile.jit(jax.vmap(update))
     diag = lambda a: np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
 
+    report = progress if callable(progress) else (lambda step, total, best: None)
     if progress is None:
         progress = sys.stderr.isatty()
-    losses, norms, Ks, Bs = [], [], [], []
-    best_loss = np.full(starts, np.inf)
-    best_theta = theta
-    nonfinite = 0
-    since_best = 0
-    started = time.perf_counter()
-    for k in range(steps):
+    progress = progress is True
+    run = _RunState(theta=theta, opt_state=opt_state, best_theta=theta, best_loss=np.full(starts, np.inf))
+    if save_to is not None:
+        save_to = Path(save_to)
+        inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext]
+        fp = fingerprint(arm, (objective, param, config, checkpoint, truncation, min_improvement), inputs)
+        if save_to.exists():
+            run = _RunState.load(save_to, fp, run)
+    losses, norms, Ks, Bs = run.losses, run.norms, run.Ks, run.Bs
+    theta, opt_state, best_theta, best_loss = run.theta, run.opt_state, run.best_theta, run.best_loss
+    nonfinite, since_best = run.nonfinite, run.since_best
+    started = time.perf_counter() - run.elapsed
+
+    def save():
+        _RunState(theta, opt_state, best_theta, best_loss, losses, norms, Ks, Bs, nonfinite, since_best,
+                  time.perf_counter() - started).save(save_to, fp)
+
+    for k in range(len(losses), steps):
+        if patience and since_best >= patience:
+            break
         current = theta
         gains_now = jax.vmap(lambda th: param.gains(th, F_d))(current)
         theta, opt_state, loss, norm, finite = step_fn(theta, opt_state)
@@ -188,10 +274,13 @@ def tune(
         norms.append(norm)
         Ks.append(diag(np.asarray(gains_now.K)))
         Bs.append(diag(np.asarray(gains_now.B)))
+        if save_to is not None and (k + 1) % save_every == 0:
+            save()
         if progress:
             print(f"tune: step {k + 1}/{steps}  loss {loss.min():.6g}  best {best_loss.min():.6g}  |grad| {norm[np.argmin(loss)]:.3g}", file=sys.stderr)
-        if patience and since_best >= patience:
-            break
+        report(k + 1, steps, float(best_loss.min()))
+    if save_to is not None:
+        save()
     wall_time = time.perf_counter() - started
     winner = int(np.argmin(best_loss))
     params = jax.tree_util.tree_map(lambda a: np.asarray(a[winner]), best_theta)

@@ -64,5 +64,9 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     for name in ("tune_loss.png", "tune_gains.png", "tune_before_after.png"):
         assert (out / name).is_file()
     assert "RMS position error" in capsys.readouterr().out
+    # --resume continues the saved run: one more step, the first two kept.
+    assert main(["tune", "--steps", "3", "--duration", "0.2", "--out", str(out), "--resume"]) == 0
+    resumed = json.loads((out / "history.json").read_text())
+    assert resumed["steps"] == 3 and resumed["loss"][:2] == history["loss"]
     # jaximp simulate reads the tuned gains.
     assert main(["simulate", "--duration", "0.3", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0

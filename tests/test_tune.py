@@ -1,5 +1,10 @@
 """Gradients through the rollout against finite differences (float64), parameterisations, and tune."""
 
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -132,3 +137,39 @@ def test_tune_bad_input(planar):
         tune([sc, other], sc.gains)
     with pytest.raises(JaximpError, match="weight position must be a non-negative number"):
         Objective(position=-1.0)
+
+
+def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path):
+    """A run killed (SIGKILL) after step 4 of 6 resumes from its last save (step 4) and ends with
+    the same histories and gains as an uninterrupted run; a different run refuses the file."""
+    path = tmp_path / "tune.npz"
+    script = textwrap.dedent(
+        f"""
+        import os, signal, sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        import jaximp
+        from jaximp.scenario import Scenario
+        from jaximp.tune import tune
+        from test_tune import Q0, planar_reference
+        planar = jaximp.load_arm("planar2")
+        sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+        def kill_after_four(step, steps, best):
+            if step == 4:
+                os.kill(os.getpid(), signal.SIGKILL)
+        tune(sc, sc.gains, steps=6, save_to={str(path)!r}, save_every=2, progress=kill_after_four)
+        print("NOT_KILLED")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert out.returncode == -9 and "NOT_KILLED" not in out.stdout, out.stderr[-3000:]
+
+    sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    steps_run = []
+    resumed = tune(sc, sc.gains, steps=6, save_to=path, save_every=2, progress=lambda step, steps, best: steps_run.append(step))
+    assert steps_run == [5, 6]
+    whole = tune(sc, sc.gains, steps=6)
+    np.testing.assert_array_equal(resumed.loss_history, whole.loss_history)
+    np.testing.assert_array_equal(resumed.K_history, whole.K_history)
+    np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
+    with pytest.raises(JaximpError, match="holds a different tuning run"):
+        tune(sc, jaximp.Gains(K=[60] * 6, B=[5] * 6), steps=6, save_to=path)
