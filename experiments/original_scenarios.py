@@ -45,7 +45,7 @@ def main():
                 row.update(contact_metrics(result, sc.gains, int(round(settle / scenario.DT))))
             summary[f"{name}/{law}"] = row
             if law == "jt":
-                plots.save_standard_figures(result, sc.gains, OUT / f"{name}{suffix}")
+                plots.save_standard_figures(result, sc.gains, OUT / f"{name}{suffix}", dpi=72)
     OUT.mkdir(exist_ok=True)
     (OUT / f"original_scenarios{suffix}.json").write_text(json.dumps(summary, indent=2) + "\n")
     for key, row in summary.items():

@@ -72,9 +72,9 @@ def main():
     (OUT / f"payload_robustness{suffix}.json").write_text(json.dumps(rows, indent=2) + "\n")
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for ax, model in zip(axes, ("known", "unknown")):
-        for name in names:
+        for name, style in zip(names, ("o-", "s--", "^:")):  # tuned and grid best nearly coincide
             sel = [r for r in rows if r["gains"] == name and r["payload"] == model]
-            ax.semilogy([r["payload_kg"] for r in sel], [1e3 * r["rms_position_error"] for r in sel], "o-", label=name)
+            ax.semilogy([r["payload_kg"] for r in sel], [1e3 * r["rms_position_error"] for r in sel], style, label=name)
         ax.set(title=f"payload {model} to the compensation", xlabel="payload (kg)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("RMS position error (mm)")

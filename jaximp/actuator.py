@@ -30,6 +30,10 @@ class Actuator:
       delay: transport delay in control periods (steps); the first ``delay`` steps apply zero.
       noise_q, noise_dq: standard deviation of additive Gaussian noise on the measured q (rad)
         and dq (rad/s). seed: key for the noise.
+
+    Example:
+      >>> Actuator(saturation="smooth", dead_zone=0.05, delay=2, noise_q=1e-4, seed=1)
+      Actuator(saturation='smooth', dead_zone=0.05, delay=2, noise_q=0.0001, noise_dq=0.0, seed=1)
     """
 
     saturation: str | None = "clip"

@@ -47,6 +47,7 @@ def read_gains(path):
 
 
 def write_gains(path, gains) -> None:
+    """Write ``gains`` as JSON (keys ``K``, ``B``, ``F_d``, as lists), the format ``--gains`` reads."""
     import numpy as np
 
     data = {"K": np.asarray(gains.K).tolist(), "B": np.asarray(gains.B).tolist(), "F_d": np.asarray(gains.F_d).tolist()}
@@ -181,6 +182,7 @@ def _floats6(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``jaximp`` command line: ``info``, ``simulate`` and ``tune``."""
     parser = argparse.ArgumentParser(prog="jaximp", description="Differentiable, batched impedance control on JAX and MuJoCo MJX.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -253,6 +255,7 @@ def _all_cores() -> None:
 
 
 def main(argv=None) -> int:
+    """Run the command line; bad input prints its message (no traceback) and returns 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("simulate", "tune"):

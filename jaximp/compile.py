@@ -27,7 +27,7 @@ def jit(fn=None, **kwargs):
     """``jax.jit`` with jaximp's compiler options (decorator or call); see the module docstring.
 
     Example:
-      >>> fast_grad = jaximp.jit(jax.grad(loss))
+      >>> fast_grad = jaximp.jit(jax.grad(loss))   # loss(gains) calls jaximp.simulate  # doctest: +SKIP
     """
     if fn is None:
         return functools.partial(jit, **kwargs)

@@ -47,7 +47,13 @@ class Gains:
       F_d: desired contact wrench ``(6,)`` (N, N m), default zero; ``(B, 6)`` when batched.
 
     Example:
-      >>> Gains(K=[100, 100, 100, 10, 10, 10], B=[10, 10, 10, 1, 1, 1])
+      >>> g = Gains(K=[100, 100, 100, 10, 10, 10], B=[10, 10, 10, 1, 1, 1])
+      >>> g.batch_shape, g.F_d.tolist()
+      ((), [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+      >>> Gains(K=[100] * 5, B=[10] * 6)
+      Traceback (most recent call last):
+      ...
+      jaximp.errors.JaximpError: ...
     """
 
     K: jax.Array
@@ -139,6 +145,10 @@ class LawConfig:
       compensation: ``"bias"`` adds MJX's full bias force ``C(q, dq) dq + g(q)`` (the original's
         law); ``"gravity"`` adds ``g(q)`` only, the textbook passive form (the closed loop then
         dissipates the sum of kinetic and spring energy).
+
+    Example:
+      >>> LawConfig(law="full", singular_threshold=0.02, null_stiffness=5.0).law
+      'full'
     """
 
     law: str = "jt"

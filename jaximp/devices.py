@@ -25,6 +25,11 @@ def use_cpu_cores(n: int | None = None) -> int:
     Raises:
       JaximpError: JAX has already started (it is too late: restart the kernel or process and call
       this first), or ``n`` is not a positive integer.
+
+    Example:
+      >>> import jax, jaximp                    # doctest: +SKIP
+      >>> jaximp.use_cpu_cores()               # doctest: +SKIP
+      2
     """
     if n is None:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

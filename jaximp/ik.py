@@ -67,7 +67,14 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
       UnreachablePoseError: no start converged (the pose is outside the workspace or the limits).
 
     Example:
-      >>> q0 = solve_ik(arm, [0.45, -0.15, 0.6, 0.0, 3.14159, 0.0])
+      >>> arm = jaximp.load_arm("puma560")
+      >>> q0 = solve_ik(arm, [0.45, -0.15, 0.5, -np.pi / 2, 0.0, -np.pi / 2])
+      >>> q0.shape
+      (6,)
+      >>> solve_ik(arm, [3.0, 0.0, 0.5, 0.0, 0.0, 0.0])   # 3 m away: out of reach
+      Traceback (most recent call last):
+      ...
+      jaximp.errors.UnreachablePoseError: ...
     """
     p_d, R_d = _target(position, rotation_matrix)
     x64 = bool(jax.config.jax_enable_x64)

@@ -10,7 +10,12 @@ from jaximp.arm import Arm
 
 def summary(arm: Arm) -> str:
     """Bodies, joints with limits, masses, torque limits, and the end-effector pose and Jacobian
-    condition number at the home configuration, as printable text."""
+    condition number at the home configuration, as printable text.
+
+    Example:
+      >>> print(summary(jaximp.load_arm("planar2")).splitlines()[1])
+      2 bodies, 2 joints, 2 motors
+    """
     m = arm.mj_model
     lines = [f"arm {arm.name!r} from {arm.source}", f"{m.nbody - 1} bodies, {arm.nv} joints, {m.nu} motors", ""]
     lines.append(f"{'body':<14}{'mass (kg)':>11}")

@@ -43,7 +43,12 @@ def ee_pose(arm: Arm, q):
 
 
 def ee_jacobian(arm: Arm, q):
-    """Geometric Jacobian ``(6, nv)`` at ``q (nv,)``: rows ``[v; w]``, base axes."""
+    """Geometric Jacobian ``(6, nv)`` at ``q (nv,)``: rows ``[v; w]``, base axes.
+
+    Example:
+      >>> ee_jacobian(jaximp.load_arm("puma560"), jnp.zeros(6)).shape
+      (6, 6)
+    """
     return jacobian_from_data(arm, position_data(arm, q))
 
 

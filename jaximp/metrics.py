@@ -31,18 +31,22 @@ def rms_orientation_error(r: Result):
 
 
 def max_position_error(r: Result):
+    """Largest position error over the run (m)."""
     return jnp.max(_norm(r.e[..., :3]))
 
 
 def max_orientation_error(r: Result):
+    """Largest orientation error (angle of the log map) over the run (rad)."""
     return jnp.max(_norm(r.e[..., 3:]))
 
 
 def final_position_error(r: Result):
+    """Position error at the last sample (m)."""
     return _norm(r.e[-1, :3])
 
 
 def final_orientation_error(r: Result):
+    """Orientation error at the last sample (rad)."""
     return _norm(r.e[-1, 3:])
 
 
@@ -113,5 +117,10 @@ ALL = {
 
 
 def summary(r: Result) -> dict:
-    """All metrics (except the contact-force error, which needs F_d) as floats."""
+    """All metrics (except the contact-force error, which needs F_d) as floats.
+
+    Example:
+      >>> summary(result)["rms_position_error"]   # doctest: +SKIP
+      0.00808919
+    """
     return {name: float(fn(r)) for name, fn in ALL.items()}

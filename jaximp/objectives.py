@@ -23,13 +23,19 @@ DEG = jnp.pi / 180
 
 
 def effort(r: Result):
+    """RMS of the joint torques as fractions of their limits (joints without a finite limit count 0)."""
     finite, limit = finite_limit(r.tau_limit)
     return jnp.sqrt(jnp.mean(jnp.where(finite, r.tau / limit, 0.0) ** 2))
 
 
 @dataclasses.dataclass(frozen=True)
 class Objective:
-    """Weights of the terms (see the module docstring); static, hashable."""
+    """Weights of the terms (see the module docstring); static, hashable.
+
+    Example:
+      >>> objective = Objective(position=1.0, torque_limit=10.0)   # RMS error in mm + torque penalty
+      >>> loss = objective(result, gains.F_d)                      # doctest: +SKIP
+    """
 
     position: float = 1.0
     orientation: float = 0.0

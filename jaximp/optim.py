@@ -19,12 +19,23 @@ class GradientTransformation(NamedTuple):
 
 
 def constant(value: float) -> Callable:
-    """Schedule returning ``value`` at every step."""
+    """Schedule returning ``value`` at every step.
+
+    Example:
+      >>> round(float(constant(0.01)(7)), 6)
+      0.01
+    """
     return lambda step: jnp.asarray(value, jnp.float32)
 
 
 def cosine(init_value: float, decay_steps: int, alpha: float = 0.0) -> Callable:
-    """Cosine decay from ``init_value`` to ``alpha * init_value`` over ``decay_steps``, then held."""
+    """Cosine decay from ``init_value`` to ``alpha * init_value`` over ``decay_steps``, then held.
+
+    Example:
+      >>> lr = cosine(1.0, 100, alpha=0.1)
+      >>> [round(float(lr(k)), 3) for k in (0, 50, 100, 200)]
+      [1.0, 0.55, 0.1, 0.1]
+    """
 
     def schedule(step):
         frac = jnp.minimum(step, decay_steps) / decay_steps
@@ -48,7 +59,17 @@ class AdamState(NamedTuple):
 
 
 def adam(learning_rate=1e-3, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8) -> GradientTransformation:
-    """Adam (Kingma & Ba 2015) with bias correction."""
+    """Adam (Kingma & Ba 2015) with bias correction.
+
+    Example:
+      >>> opt = adam(0.1)
+      >>> params = {"x": jnp.array([1.0, -2.0])}
+      >>> state = opt.init(params)
+      >>> grads = {"x": 2 * params["x"]}   # gradient of |x|^2
+      >>> updates, state = opt.update(grads, state, params)
+      >>> np.asarray(apply_updates(params, updates)["x"]).round(4)   # each moved by the learning rate
+      array([ 0.9, -1.9], dtype=float32)
+    """
     lr = _schedule(learning_rate)
 
     def init(params):
@@ -74,7 +95,15 @@ class SgdState(NamedTuple):
 
 
 def sgd(learning_rate=1e-2, momentum: float = 0.0, nesterov: bool = False) -> GradientTransformation:
-    """Stochastic gradient descent with optional (Nesterov) momentum."""
+    """Stochastic gradient descent with optional (Nesterov) momentum.
+
+    Example:
+      >>> opt = sgd(0.1, momentum=0.9)
+      >>> params = jnp.array([1.0])
+      >>> updates, _ = opt.update(2 * params, opt.init(params), params)
+      >>> apply_updates(params, updates)
+      Array([0.8], dtype=float32)
+    """
     lr = _schedule(learning_rate)
 
     def init(params):
@@ -96,7 +125,14 @@ def global_norm(tree):
 
 
 def clip_by_global_norm(max_norm: float) -> GradientTransformation:
-    """Scale gradients down so their global norm is at most ``max_norm``."""
+    """Scale gradients down so their global norm is at most ``max_norm``.
+
+    Example:
+      >>> clip = clip_by_global_norm(1.0)
+      >>> updates, _ = clip.update(jnp.array([3.0, 4.0]), clip.init(None), None)
+      >>> updates
+      Array([0.6, 0.8], dtype=float32)
+    """
 
     def init(params):
         return ()
@@ -110,7 +146,12 @@ def clip_by_global_norm(max_norm: float) -> GradientTransformation:
 
 
 def chain(*transforms: GradientTransformation) -> GradientTransformation:
-    """Apply transformations in order (e.g. clipping, then Adam)."""
+    """Apply transformations in order (e.g. clipping, then Adam).
+
+    Example:
+      >>> opt = chain(clip_by_global_norm(1.0), adam(cosine(0.5, 100)))
+      >>> state = opt.init(jnp.zeros(3))
+    """
 
     def init(params):
         return tuple(t.init(params) for t in transforms)
@@ -126,4 +167,10 @@ def chain(*transforms: GradientTransformation) -> GradientTransformation:
 
 
 def apply_updates(params, updates):
+    """``params + updates``, leaf by leaf (updates already carry the sign of a descent step).
+
+    Example:
+      >>> apply_updates({"K": jnp.ones(2)}, {"K": jnp.array([0.5, -0.5])})["K"]
+      Array([1.5, 0.5], dtype=float32)
+    """
     return jax.tree_util.tree_map(lambda p, u: p + u, params, updates)

@@ -34,7 +34,8 @@ def _to_bounded(x, bounds):
 
 def _from_bounded(theta, bounds):
     lo, hi = bounds
-    return jnp.exp(np.log(lo) + (np.log(hi) - np.log(lo)) * jax.nn.sigmoid(theta))
+    # The clip only removes float32 rounding of exp at the ends (exp(log(1e4)) = 10000.001).
+    return jnp.clip(jnp.exp(np.log(lo) + (np.log(hi) - np.log(lo)) * jax.nn.sigmoid(theta)), lo, hi)
 
 
 def _diagonal(a) -> np.ndarray:
@@ -44,7 +45,15 @@ def _diagonal(a) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class Diagonal:
-    """Diagonal K and B, each ``exp`` of a sigmoid-bounded log: ``K in (K_bounds)``, ``B in (B_bounds)``."""
+    """Diagonal K and B, each ``exp`` of a sigmoid-bounded log: ``K in (K_bounds)``, ``B in (B_bounds)``.
+
+    Example:
+      >>> box = Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.01, 1e3))
+      >>> theta = box.init(Gains(K=[100] * 6, B=[10] * 6))   # unconstrained: any real values
+      >>> gains = box.gains({"K": theta["K"] + 50.0, "B": theta["B"] - 50.0}, F_d=np.zeros(6))
+      >>> round(float(np.max(gains.K)), 3), round(float(np.min(gains.B)), 6)   # at the bounds, not beyond
+      (10000.0, 0.01)
+    """
 
     K_bounds: tuple = (1.0, 1e5)
     B_bounds: tuple = (0.01, 1e4)
@@ -64,7 +73,13 @@ class Diagonal:
 class DampingRatio:
     """Stiffness and damping ratio per axis: ``B = 2 zeta sqrt(K m)`` (the original's
     ``B ~ 2 sqrt(K M)``, generalised per axis), ``m`` the diagonal of the task-space inertia
-    ``Lambda = (J M^-1 J^T)^-1`` at the start pose (see :func:`task_mass`)."""
+    ``Lambda = (J M^-1 J^T)^-1`` at the start pose (see :func:`task_mass`).
+
+    Example:
+      >>> arm = jaximp.load_arm("puma560", armature=True)
+      >>> ratio = DampingRatio(mass=task_mass(arm, arm.home))
+      >>> gains = ratio.gains(ratio.init(Gains(K=[100] * 6, B=[10] * 6)), F_d=np.zeros(6))
+    """
 
     mass: tuple
     K_bounds: tuple = (1.0, 1e5)
@@ -91,7 +106,14 @@ class DampingRatio:
 
 @dataclasses.dataclass(frozen=True)
 class Cholesky:
-    """Full SPD K and B: ``L L^T + min I`` with L lower triangular, positive (exp) diagonal."""
+    """Full SPD K and B: ``L L^T + min I`` with L lower triangular, positive (exp) diagonal.
+
+    Example:
+      >>> chol = Cholesky()
+      >>> gains = chol.gains(chol.init(Gains(K=[100] * 6, B=[10] * 6)), F_d=np.zeros(6))
+      >>> np.asarray(gains.K).shape
+      (6, 6)
+    """
 
     K_min: float = 1.0
     B_min: float = 0.01
@@ -125,7 +147,13 @@ class Cholesky:
 
 
 def task_mass(arm, q) -> np.ndarray:
-    """Diagonal ``(6,)`` of the task-space inertia ``(J M^-1 J^T)^-1`` at ``q`` (C MuJoCo, float64)."""
+    """Diagonal ``(6,)`` of the task-space inertia ``(J M^-1 J^T)^-1`` at ``q`` (C MuJoCo, float64).
+
+    Example:
+      >>> arm = jaximp.load_arm("puma560", armature=True)
+      >>> task_mass(arm, arm.home).shape
+      (6,)
+    """
     import mujoco
 
     m = arm.mj_model

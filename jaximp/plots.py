@@ -169,7 +169,11 @@ def path_3d(result, arrow_every: int = 250):
 
 def sweep_heatmaps(table, K_values, B_values, K_label="K scale", B_label="B scale"):
     """RMS position error, peak torque and the diverged region over a K x B grid (K outer, B
-    inner, as :func:`jaximp.sampling.grid` orders it)."""
+    inner, as :func:`jaximp.sampling.grid` orders it).
+
+    Example:
+      >>> sweep_heatmaps(table, K_factors, B_factors).savefig("heatmap.png")   # doctest: +SKIP
+    """
     nK, nB = len(K_values), len(B_values)
     div = np.asarray(table.diverged).reshape(nK, nB)
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
@@ -193,7 +197,11 @@ def sweep_heatmaps(table, K_values, B_values, K_label="K scale", B_label="B scal
 
 
 def pareto_front(table, x="rms_torque", y="rms_position_error"):
-    """Error against effort for every stable setting, the Pareto-optimal ones highlighted."""
+    """Error against effort for every stable setting, the Pareto-optimal ones highlighted.
+
+    Example:
+      >>> pareto_front(table).savefig("pareto.png")   # doctest: +SKIP
+    """
     stable = ~np.asarray(table.diverged)
     xs, ys = np.asarray(table.metrics[x])[stable], np.asarray(table.metrics[y])[stable]
     order = np.argsort(xs)
@@ -211,7 +219,11 @@ def pareto_front(table, x="rms_torque", y="rms_position_error"):
 
 
 def loss_curve(tuned):
-    """Tuning loss per step (log scale) and the gradient norm."""
+    """Tuning loss per step (log scale) and the gradient norm.
+
+    Example:
+      >>> loss_curve(tune(sc, sc.gains, steps=50))   # doctest: +SKIP
+    """
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ax.semilogy(np.arange(1, tuned.steps + 1), tuned.loss_history, label="loss")
     ax.semilogy(np.arange(1, tuned.steps + 1), np.minimum.accumulate(tuned.loss_history), "--", label="best so far")
@@ -265,8 +277,12 @@ def before_after(before, after):
     return fig
 
 
-def save_standard_figures(result, gains, out_dir) -> list[Path]:
-    """Write the six figures and the 3D path as PNGs into ``out_dir``; returns the paths."""
+def save_standard_figures(result, gains, out_dir, dpi: int = 100) -> list[Path]:
+    """Write the six figures and the 3D path as PNGs into ``out_dir``; returns the paths.
+
+    Example:
+      >>> save_standard_figures(result, gains, "figures/")   # doctest: +SKIP
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures = {
@@ -281,7 +297,7 @@ def save_standard_figures(result, gains, out_dir) -> list[Path]:
     paths = []
     for name, fig in figures.items():
         path = out / f"{name}.png"
-        fig.savefig(path, dpi=100)
+        fig.savefig(path, dpi=dpi)
         plt.close(fig)
         paths.append(path)
     return paths

@@ -36,6 +36,11 @@ class Result:
       ``[p_d - p; log(R_d R^T)]``; cond_J ``(T,)`` Jacobian condition number;
       tau_limit ``(nv,)`` motor limits; diverged ``()`` bool; diverged_step ``()`` int, -1 if not.
       After divergence the state is frozen at the last finite sample.
+
+    Example:
+      >>> result = jaximp.simulate(arm, ref, gains)            # doctest: +SKIP
+      >>> result.q.shape, result.x.shape, bool(result.diverged)  # doctest: +SKIP
+      ((5001, 6), (5001, 6), False)
     """
 
     time: jax.Array
@@ -86,6 +91,10 @@ def load_result(path) -> Result:
     Raises:
       ResultFileError: missing, truncated or unreadable file, not a jaximp result, or a format
       version this jaximp cannot read.
+
+    Example:
+      >>> result.save("run.mat")               # doctest: +SKIP
+      >>> again = load_result("run.mat")       # doctest: +SKIP
     """
     path = Path(path)
     if not path.is_file():
@@ -135,7 +144,12 @@ ILL_CONDITIONED = 100.0
 def ill_conditioned_windows(result: Result, threshold: float = ILL_CONDITIONED) -> list[tuple[float, float]]:
     """``[(t_start, t_end), ...]`` (s) of the stretches where ``cond_J`` exceeded ``threshold``, for
     one (unbatched) result. The default, 100, is ten times the PUMA 560's condition number on the
-    default scenario; near a singularity it grows without bound."""
+    default scenario; near a singularity it grows without bound.
+
+    Example:
+      >>> ill_conditioned_windows(result)      # doctest: +SKIP
+      [(0.468, 0.53)]
+    """
     time, bad = np.asarray(result.time), np.asarray(result.cond_J) > threshold
     edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(np.int8), 0]))
     return [(float(time[a]), float(time[b - 1])) for a, b in zip(edges[::2], edges[1::2])]
@@ -143,7 +157,11 @@ def ill_conditioned_windows(result: Result, threshold: float = ILL_CONDITIONED) 
 
 def health_check(result: Result) -> str:
     """A table of each signal's shape, min and max, and whether the time lengths agree (the
-    original's signal-health block). Returns the text."""
+    original's signal-health block). Returns the text.
+
+    Example:
+      >>> print(health_check(result))          # doctest: +SKIP
+    """
     r = result.numpy()
     T = r.time.shape[-1]
     lines = [f"{'signal':<14}{'shape':<16}{'min':>12}{'max':>12}  finite"]

@@ -76,6 +76,7 @@ class Carry:
 
 
 def initial_carry(engine, config: SimConfig, q0, dq0) -> Carry:
+    """The scan carry at ``q0, dq0 (nv,)``: engine state, an empty delay buffer, no divergence."""
     return Carry(
         state=engine.init(q0, dq0),
         buffer=jnp.zeros((config.actuator.delay, q0.shape[0]), q0.dtype),

@@ -36,7 +36,10 @@ def grid(K_values, B_values, F_d=None) -> Gains:
       K_values, B_values: sequences of settings, each a number (all six axes) or a 6-vector.
 
     Example:
-      >>> g = grid([np.array(base_K) * s for s in np.logspace(-1, 1, 8)], [base_B])
+      >>> base_K, base_B = np.array([100.0] * 3 + [10.0] * 3), np.array([10.0] * 3 + [1.0] * 3)
+      >>> g = grid([base_K * s for s in np.logspace(-1, 1, 8)], [base_B, 2 * base_B])
+      >>> g.batch_shape
+      (16,)
     """
     Ks = [_as6(k, "K") for k in K_values]
     Bs = [_as6(b, "B") for b in B_values]
@@ -48,7 +51,13 @@ def grid(K_values, B_values, F_d=None) -> Gains:
 
 def scaled_grid(K_base, B_base, K_factors, B_factors, F_d=None) -> Gains:
     """Grid of ``K_base * k`` for k in ``K_factors`` times ``B_base * b`` for b in ``B_factors``
-    (a 2-D K x B grid over the base diagonals). Shape ``(len(K_factors) * len(B_factors), 6)``."""
+    (a 2-D K x B grid over the base diagonals). Shape ``(len(K_factors) * len(B_factors), 6)``.
+
+    Example:
+      >>> g = scaled_grid([100] * 3 + [10] * 3, [10] * 3 + [1] * 3, np.logspace(-1, 1, 4), [0.5, 1, 2])
+      >>> g.batch_shape, np.asarray(g.K).shape
+      ((12,), (12, 6, 6))
+    """
     K_base, B_base = _as6(K_base, "K_base"), _as6(B_base, "B_base")
     return grid([K_base * k for k in K_factors], [B_base * b for b in B_factors], F_d=F_d)
 
@@ -59,6 +68,11 @@ def damping_ratio_grid(K_base, K_factors, zetas, mass, F_d=None) -> Gains:
     Args:
       mass: ``(6,)`` apparent task-space mass/inertia per axis (kg, kg m^2), e.g. the diagonal of
         the task-space inertia at the start pose.
+
+    Example:
+      >>> g = damping_ratio_grid([100] * 3 + [10] * 3, [1, 10], [0.7, 1.0], mass=[5, 5, 5, 0.1, 0.1, 0.1])
+      >>> round(float(np.asarray(g.B)[1, 0, 0]), 4)   # 2 * 1.0 * sqrt(100 * 5)
+      44.7214
     """
     m = _as6(mass, "mass")
     if np.any(m <= 0):
@@ -89,7 +103,13 @@ def _log_scale(u, ranges):
 
 def random(n: int, K_range, B_range, *, seed: int = 0, F_d=None) -> Gains:
     """``n`` settings drawn log-uniformly in ``K_range`` and ``B_range`` (``(low, high)`` for all
-    axes, or ``(6, 2)`` per axis)."""
+    axes, or ``(6, 2)`` per axis).
+
+    Example:
+      >>> g = random(256, K_range=(10, 1e4), B_range=(1, 1e3), seed=1)
+      >>> g.batch_shape
+      (256,)
+    """
     K_range, B_range = _range(K_range, "K_range"), _range(B_range, "B_range")
     rng = np.random.default_rng(seed)
     return _batched(_log_scale(rng.uniform(size=(n, 6)), K_range), _log_scale(rng.uniform(size=(n, 6)), B_range), F_d)
@@ -97,7 +117,13 @@ def random(n: int, K_range, B_range, *, seed: int = 0, F_d=None) -> Gains:
 
 def latin_hypercube(n: int, K_range, B_range, *, seed: int = 0, F_d=None) -> Gains:
     """``n`` settings from a Latin hypercube over the 12 log-gains: each axis's range is cut into
-    ``n`` strata and each stratum is used exactly once."""
+    ``n`` strata and each stratum is used exactly once.
+
+    Example:
+      >>> g = latin_hypercube(64, K_range=(10, 1e4), B_range=(1, 1e3))
+      >>> g.batch_shape
+      (64,)
+    """
     K_range, B_range = _range(K_range, "K_range"), _range(B_range, "B_range")
     rng = np.random.default_rng(seed)
     u = (np.stack([rng.permutation(n) for _ in range(12)], axis=1) + rng.uniform(size=(n, 12))) / n

@@ -43,7 +43,11 @@ WALL_SETTLE = 2.0
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """Everything a run needs besides the law: arm, reference, gains, and optionally a wall, the
-    initial joints ``q0 (nv,)`` (default: inverse kinematics) and an applied ``f_ext (T, 6)``."""
+    initial joints ``q0 (nv,)`` (default: inverse kinematics) and an applied ``f_ext (T, 6)``.
+
+    Example:
+      >>> sc = Scenario(default_arm(), quintic(START, END, 1.0), Gains(K=K_DEFAULT, B=B_DEFAULT))
+    """
 
     arm: Arm
     reference: Reference
@@ -60,7 +64,13 @@ def default_arm() -> Arm:
 
 
 def default(arm: Arm | None = None, duration: float = DURATION, dt: float = DT) -> Scenario:
-    """The original's free-space scenario."""
+    """The original's free-space scenario.
+
+    Example:
+      >>> sc = default(duration=1.0)
+      >>> len(sc.reference), np.asarray(sc.gains.K).tolist()
+      (1001, [100.0, 100.0, 100.0, 10.0, 10.0, 10.0])
+    """
     arm = default_arm() if arm is None else arm
     return Scenario(arm, quintic(START, END, duration, dt), Gains(K=K_DEFAULT, B=B_DEFAULT))
 
@@ -69,7 +79,13 @@ def wall(
     arm: Arm | None = None, duration: float = DURATION, dt: float = DT, force: float = WALL_FORCE, settle: float = WALL_SETTLE
 ) -> Scenario:
     """The move along a table 2 cm below the free-space path, pressing down with ``force`` N,
-    then ``settle`` s holding the end pose."""
+    then ``settle`` s holding the end pose.
+
+    Example:
+      >>> sc = wall(duration=1.0, settle=0.5)
+      >>> sc.wall.normal, np.asarray(sc.gains.F_d)[2].item()
+      ((0.0, 0.0, 1.0), -10.0)
+    """
     arm = default_arm() if arm is None else arm
     table = Wall(point=(0.55, -0.15, START[2] - 0.02), normal=(0.0, 0.0, 1.0))
     # The ee contact sphere (radius r) touches the table when the ee site is r above it.

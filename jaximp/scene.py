@@ -31,6 +31,11 @@ class Wall:
       solimp: MuJoCo contact impedance ``(dmin, dmax, width m, midpoint, power)``.
       friction: sliding friction coefficient; 0 makes a frictionless contact (normal force only).
       radius: radius (m) of the end-effector contact sphere, centred on the ee site.
+
+    Example:
+      >>> table = Wall(point=(0.5, 0.0, 0.48), normal=(0.0, 0.0, 1.0))   # a table top at z = 0.48 m
+      >>> table.condim
+      1
     """
 
     point: tuple = (0.7, 0.0, 0.5)

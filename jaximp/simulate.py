@@ -101,6 +101,7 @@ def float_dtype():
 
 
 def cast_gains(gains: control.Gains) -> control.Gains:
+    """The gains as JAX arrays of the float type in use (float32, or float64 with x64 on)."""
     dtype = float_dtype()
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), gains)
 
@@ -149,8 +150,12 @@ def simulate(
     outside traces) and wrap the outer function in :func:`jaximp.jit`.
 
     Example:
-      >>> ref = jaximp.quintic(start, end, 5.0, 1e-3)
-      >>> res = jaximp.simulate(arm, ref, jaximp.Gains(K=[100] * 3 + [10] * 3, B=[10] * 3 + [1] * 3))
+      >>> from jaximp import scenario
+      >>> arm = jaximp.load_arm("puma560", armature=True)
+      >>> ref = jaximp.quintic(scenario.START, scenario.END, 5.0, 1e-3)
+      >>> res = jaximp.simulate(arm, ref, jaximp.Gains(K=[100] * 3 + [10] * 3, B=[10] * 3 + [1] * 3))  # doctest: +SKIP
+      >>> float(jaximp.metrics.rms_position_error(res))   # doctest: +SKIP
+      0.0080891...
     """
     config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
     if not isinstance(gains, control.Gains):

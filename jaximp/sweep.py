@@ -58,6 +58,11 @@ class SweepResult:
       trajectories: with ``keep="trajectories"``, a batched :class:`jaximp.Result` sampled every
         ``stride`` steps; otherwise None.
       wall_time: seconds spent running (compile included).
+
+    Example:
+      >>> table = sweep(arm, ref, gains)                          # doctest: +SKIP
+      >>> table.metrics["rms_position_error"][table.best()]      # doctest: +SKIP
+      >>> table.save("sweep.csv")                                 # doctest: +SKIP
     """
 
     gains: Gains
@@ -142,7 +147,11 @@ def _from_arrays(data: dict) -> SweepResult:
 
 def load_sweep(path) -> SweepResult:
     """Read a sweep saved as ``.npz`` by :meth:`SweepResult.save`, or the settings finished so far
-    in the ``save_to`` file of an interrupted :func:`sweep`."""
+    in the ``save_to`` file of an interrupted :func:`sweep`.
+
+    Example:
+      >>> table = load_sweep("sweep.npz")   # doctest: +SKIP
+    """
     return _from_arrays(_read_npz(Path(path)))
 
 
@@ -245,7 +254,10 @@ def sweep(
       a :class:`SweepResult`.
 
     Example:
-      >>> table = sweep(arm, ref, jaximp.sampling.scaled_grid(K0, B0, np.logspace(-1, 1, 64), np.logspace(-1, 1, 64)))
+      >>> from jaximp import sampling, scenario
+      >>> sc = scenario.default()
+      >>> grid = sampling.scaled_grid(sc.gains.K, sc.gains.B, np.logspace(-1, 1, 64), np.logspace(-1, 1, 64))
+      >>> table = sweep(sc.arm, sc.reference, grid, save_to="sweep.npz")   # doctest: +SKIP
     """
     config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
     if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:

@@ -126,7 +126,13 @@ line = quintic  # a straight-line segment is the quintic point-to-point move
 
 
 def hold(pose, duration: float, dt: float = 1e-3) -> Reference:
-    """Constant pose for ``duration`` seconds."""
+    """Constant pose for ``duration`` seconds.
+
+    Example:
+      >>> ref = hold([0.5, 0.0, 0.5, 0.0, np.pi / 2, 0.0], 1.0, 1e-3)
+      >>> len(ref), float(np.abs(ref.velocity).max())
+      (1001, 0.0)
+    """
     p, R = _pose(pose)
     time = _times(duration, dt)
     T = len(time)
@@ -136,6 +142,11 @@ def hold(pose, duration: float, dt: float = 1e-3) -> Reference:
 def arc(pose_start, center, axis, angle: float, duration: float, dt: float = 1e-3) -> Reference:
     """Circular arc: the start position turns by ``angle`` (rad) about the line through ``center``
     along ``axis``, with quintic timing; the orientation is held.
+
+    Example:
+      >>> ref = arc([0.6, 0.0, 0.5, 0, 0, 0], center=[0.5, 0.0, 0.5], axis=[0, 0, 1], angle=np.pi / 2, duration=2.0)
+      >>> np.round(ref.position[-1], 6)
+      array([0.5, 0.1, 0.5])
     """
     p0, R0 = _pose(pose_start)
     c = np.asarray(center, dtype=float)
@@ -167,6 +178,12 @@ def waypoints(poses: Sequence, times: Sequence[float], dt: float = 1e-3) -> Refe
 
     Args:
       poses: ``N >= 2`` poses. times: ``(N,)`` increasing, starting at 0 (s).
+
+    Example:
+      >>> poses = [[0.5, -0.1, 0.5, 0, 0, 0], [0.6, 0.0, 0.55, 0, 0, 0.3], [0.5, 0.1, 0.5, 0, 0, 0]]
+      >>> ref = waypoints(poses, times=[0.0, 1.0, 2.0])
+      >>> len(ref)
+      2001
     """
     pts = [_pose(p) for p in poses]
     t_way = np.asarray(times, dtype=float)
@@ -195,6 +212,13 @@ def from_arrays(time, position, rotation, velocity=None, acceleration=None) -> R
       time: ``(T,)`` uniformly spaced, s. position: ``(T, 3)``. rotation: ``(T, 3, 3)`` matrices or
       ``(T, 3)`` roll-pitch-yaw. velocity, acceleration: ``(T, 6)``; when omitted they are
       differentiated numerically (central differences on SO(3) for the angular part).
+
+    Example:
+      >>> t = np.arange(501) * 1e-3
+      >>> circle = np.stack([0.5 + 0.05 * np.cos(4 * t), 0.05 * np.sin(4 * t), np.full_like(t, 0.5)], 1)
+      >>> ref = from_arrays(t, circle, np.zeros((501, 3)))   # rpy = 0 throughout
+      >>> ref.velocity.shape
+      (501, 6)
     """
     time = np.asarray(time, dtype=float)
     T = time.shape[0] if time.ndim == 1 else -1
@@ -230,7 +254,14 @@ def _shaped(array, shape, name) -> np.ndarray:
 
 def concatenate(*references: Reference) -> Reference:
     """Join references end to end (each must start where the previous ends, at the same dt);
-    the first sample of each later piece is dropped as it repeats the previous last one."""
+    the first sample of each later piece is dropped as it repeats the previous last one.
+
+    Example:
+      >>> a = quintic([0.5, 0, 0.5, 0, 0, 0], [0.6, 0, 0.5, 0, 0, 0], 1.0)
+      >>> both = concatenate(a, hold((a.position[-1], a.rotation[-1]), 0.5))
+      >>> len(both)
+      1501
+    """
     first = references[0]
     dt = first.dt
     parts = [first]

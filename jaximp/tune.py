@@ -47,6 +47,10 @@ class TuneResult:
       steps: update steps run; rollouts: rollouts differentiated (steps x scenarios x starts).
       nonfinite_gradients: steps whose gradient had a non-finite entry (set to zero, counted here).
       wall_time: seconds, compile included.
+
+    Example:
+      >>> result = tune(sc, sc.gains, steps=100)                      # doctest: +SKIP
+      >>> result.gains, result.loss_history[-1], result.after.q.shape  # doctest: +SKIP
     """
 
     gains: Gains
@@ -185,6 +189,13 @@ def tune(
 
     Returns:
       a :class:`TuneResult`.
+
+    Example:
+      >>> from jaximp import param, scenario
+      >>> from jaximp.objectives import Objective
+      >>> sc = scenario.default()
+      >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, torque_limit=10.0), steps=100,
+      ...               param=param.Diagonal(K_bounds=(1, 1e4), B_bounds=(0.01, 1e3)))   # doctest: +SKIP
     """
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]

@@ -88,8 +88,7 @@ def test_parameterisations_respect_bounds_and_round_trip():
     np.testing.assert_allclose(back.K, g.K, rtol=1e-5)
     extreme = p.gains({"K": np.array([-1e3, 1e3, 0, 50, -50, 0.0]), "B": np.full(6, 1e3)}, g.F_d)
     K = np.asarray(extreme.K)
-    # float32 rounding of exp at the ends of the range
-    assert np.all(K >= 10.0 * (1 - 1e-6)) and np.all(K <= 1e4 * (1 + 1e-6)) and np.all(np.asarray(extreme.B) <= 100.0 * (1 + 1e-6))
+    assert np.all(K >= 10.0) and np.all(K <= 1e4) and np.all(np.asarray(extreme.B) <= 100.0)
 
     z = param.DampingRatio(mass=[2.0, 2.0, 2.0, 0.1, 0.1, 0.1])
     zg = z.gains(z.init(g), g.F_d)
