@@ -126,7 +126,8 @@ def test_wall_contact_force_settles_at_F_d(arm):
 
 def test_diverging_run_is_flagged_and_finite(arm, q_start):
     gains = jaximp.Gains(K=[1e9] * 6, B=[1e-3] * 6)
-    r = jaximp.simulate(arm, short_ref(), gains, q0=q_start, actuator=jaximp.Actuator(saturation=None)).numpy()
+    with pytest.warns(jaximp.SimulationWarning, match="diverged at step"):
+        r = jaximp.simulate(arm, short_ref(), gains, q0=q_start, actuator=jaximp.Actuator(saturation=None)).numpy()
     assert bool(r.diverged) and 0 <= int(r.diverged_step) < len(r.time)
     for name in ("q", "dq", "ddq", "x", "dx", "tau", "e"):
         assert np.all(np.isfinite(getattr(r, name))), name
