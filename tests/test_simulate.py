@@ -251,12 +251,14 @@ def _joint_space_reference(arm, qa, qb, duration, dt=1e-3):
     return jaximp.from_arrays(time, np.array(pos), np.array(rot))
 
 
-def test_wrist_singularity_is_crossed_without_torque_blow_up_and_reported(arm, q_start):
-    """The reference sweeps q5 from +0.25 to -0.25 rad through the PUMA's wrist singularity (q5 = 0,
-    joints 4 and 6 aligned). The "full" law's damped least squares keeps the torques within the
-    motor limits; the result reports the condition number, and a warning names the window."""
+@pytest.mark.parametrize("joint, start, end", [(4, 0.25, -0.25), (2, np.radians(-110), np.radians(-65))], ids=["wrist", "elbow"])
+def test_singularity_is_crossed_without_torque_blow_up_and_reported(arm, q_start, joint, start, end):
+    """The reference passes through a singularity of the PUMA 560 halfway: the wrist (q5 = 0,
+    joints 4 and 6 aligned) or the stretched elbow (q3 near -88 deg). The "full" law's damped least
+    squares keeps the torques within the motor limits; the result reports the condition number,
+    and a warning names the window."""
     qa, qb = q_start.copy(), q_start.copy()
-    qa[4], qb[4] = 0.25, -0.25
+    qa[joint], qb[joint] = start, end
     ref = _joint_space_reference(arm, qa, qb, 1.0)
     gains = jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT)
     with pytest.warns(jaximp.SimulationWarning, match=r"ill-conditioned .* during t = 0\.\d+-0\.\d+ s") as record:
