@@ -20,6 +20,7 @@ from jaximp._mjx import mjx, put_model
 from jaximp.errors import ArmError
 
 BUNDLED = ("puma560", "planar2")
+PAYLOAD_BODY = "jaximp_payload"
 _MODEL_SUFFIXES = (".xml", ".mjcf", ".urdf")
 
 
@@ -102,7 +103,7 @@ def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.0
     mujoco.mju_quat2Mat(site_rot, arm.mj_model.site_quat[arm.ee_site_id])
     pos = arm.mj_model.site_pos[arm.ee_site_id] + site_rot.reshape(3, 3) @ com
     inertia = 0.4 * mass * radius**2
-    parent.add_body(name="jaximp_payload", pos=pos, ipos=[0, 0, 0], mass=mass, inertia=[inertia] * 3)
+    parent.add_body(name=PAYLOAD_BODY, pos=pos, ipos=[0, 0, 0], mass=mass, inertia=[inertia] * 3)
     try:
         model = spec.compile()
     except Exception as exc:

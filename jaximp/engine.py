@@ -90,6 +90,21 @@ class MjxEngine:
     def init(self, q0, dq0):
         return mjx.make_data(self.m).replace(qpos=q0, qvel=dq0)
 
+    def with_body_mass(self, body: int, mass):
+        """The engine with body ``body``'s mass set to ``mass`` (may be traced, e.g. one value per
+        vmapped setting) and its inertia scaled with it (same shape, same density)."""
+        model = self.arm.mj_model
+        m0 = float(model.body_mass[body])
+        chain = [body]
+        while chain[-1] > 0:
+            chain.append(int(model.body_parentid[chain[-1]]))
+        m = self.m.replace(
+            body_mass=self.m.body_mass.at[body].set(mass),
+            body_inertia=self.m.body_inertia.at[body].multiply(mass / m0),
+            body_subtreemass=self.m.body_subtreemass.at[np.array(chain)].add(mass - m0),
+        )
+        return dataclasses.replace(self, m=m)
+
     def q(self, state):
         return state.qpos
 

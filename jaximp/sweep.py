@@ -15,13 +15,14 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from jaximp import compile as _compile
 from jaximp import metrics as _metrics
 from jaximp import rollout
-from jaximp.arm import Arm
+from jaximp.arm import PAYLOAD_BODY, Arm, with_payload
 from jaximp.control import Gains
 from jaximp.errors import JaximpError, ResultFileError
 from jaximp.files import atomic_write, fingerprint
@@ -41,6 +42,7 @@ DEFAULT_METRICS = (
     "saturation_fraction",
 )
 SCENARIO_AXES = ("q0", "dq0", "f_ext")
+BATCHABLE = SCENARIO_AXES + ("payload",)
 # Upper bound on the floats a step keeps per setting when whole trajectories are stacked.
 _FLOATS_PER_STEP = 90
 FORMAT = "jaximp-sweep"
@@ -175,7 +177,9 @@ def bytes_per_setting(T: int, nv: int, itemsize: int) -> int:
     return int(T * (_FLOATS_PER_STEP + 4 * nv) * itemsize)
 
 
-def _per_setting(engine, config, names, keep, stride, F_d_metric, reference, gains, q0, dq0, f_ext):
+def _per_setting(engine, config, names, keep, stride, F_d_metric, reference, gains, q0, dq0, f_ext, payload=None):
+    if payload is not None:
+        engine = engine.with_body_mass(_payload_body(engine.arm), payload)
     r = rollout.rollout(engine, config, reference, gains, q0, dq0, f_ext)
     out = {name: _metrics.ALL[name](r) for name in names}
     if F_d_metric:
@@ -187,12 +191,24 @@ def _per_setting(engine, config, names, keep, stride, F_d_metric, reference, gai
     return out
 
 
+def _payload_body(arm: Arm) -> int:
+    return mujoco.mj_name2id(arm.mj_model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
+
+
+@functools.lru_cache(maxsize=8)
+def _payload_arm(arm: Arm) -> Arm:
+    """The arm with a 1 kg payload body at the ee site, whose mass each setting then sets."""
+    return with_payload(arm, 1.0)
+
+
 @functools.lru_cache(maxsize=32)
 def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride: int, F_d_metric: bool, axes: tuple, n_devices: int, x64: bool):
     del x64  # cache key
     engine = make_engine(arm, dt, config.wall, config.engine)
     per = functools.partial(_per_setting, engine, config, names, keep, stride, F_d_metric)
     in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES)
+    if "payload" in axes:
+        in_axes += (0,)
     batched = jax.vmap(per, in_axes=in_axes)
     if n_devices > 1:
         mesh = Mesh(np.array(jax.devices()[:n_devices]), ("batch",))
@@ -215,6 +231,7 @@ def sweep(
     actuator=None,
     law_config=None,
     dt: float | None = None,
+    payload=None,
     in_axes: Sequence[str] = (),
     chunk: int | None = None,
     memory_budget: float = 4e9,
@@ -236,7 +253,10 @@ def sweep(
       q0, dq0: ``(nv,)`` shared, or ``(B, nv)`` per setting when named in ``in_axes``. Default q0:
         inverse kinematics of the first reference pose.
       f_ext: ``(T, 6)`` shared, or ``(B, T, 6)`` per setting when ``"f_ext"`` is in ``in_axes``.
-      in_axes: which of ``"q0"``, ``"dq0"``, ``"f_ext"`` carry a leading batch axis.
+      payload: ``(B,)`` payload masses (kg), one per setting (name ``"payload"`` in ``in_axes``):
+        a solid sphere at the end-effector site, part of the model as with
+        :func:`jaximp.with_payload`. Runs on the MJX engine (the fast path's masses are constants).
+      in_axes: which of ``"q0"``, ``"dq0"``, ``"f_ext"``, ``"payload"`` carry a leading batch axis.
       chunk: settings per compiled call; default from ``memory_budget`` (bytes), rounded to a
         multiple of the device count. Every chunk has the same size (the last is padded), so the
         program compiles once.
@@ -263,9 +283,19 @@ def sweep(
     if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:
         raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling")
     n = gains.batch_shape[0]
-    unknown = set(in_axes) - set(SCENARIO_AXES)
+    unknown = set(in_axes) - set(BATCHABLE)
     if unknown:
-        raise JaximpError(f"in_axes may name {SCENARIO_AXES}, got unknown {sorted(unknown)}")
+        raise JaximpError(f"in_axes may name {BATCHABLE}, got unknown {sorted(unknown)}")
+    if (payload is None) != ("payload" not in in_axes):
+        raise JaximpError("payload holds one mass per setting: pass payload=(B,) masses together with in_axes=(..., 'payload'); "
+                          "for one payload shared by all settings, sweep jaximp.with_payload(arm, mass) instead")
+    if payload is not None:
+        payload = np.asarray(payload, dtype=float)
+        if payload.shape != (n,) or not np.all(np.isfinite(payload) & (payload >= 0)):
+            raise JaximpError(f"payload must be {n} finite masses >= 0 (kg), one per setting; got shape {payload.shape}")
+        if engine == "chain":
+            raise JaximpError("per-setting payloads run on MJX; use engine='auto' or 'mjx'")
+        arm, config = _payload_arm(arm), dataclasses.replace(config, engine="mjx")
     unknown = set(metrics) - set(_metrics.ALL)
     if unknown:
         raise JaximpError(f"unknown metrics {sorted(unknown)}; available: {sorted(_metrics.ALL)}")
@@ -274,7 +304,7 @@ def sweep(
     if not (isinstance(stride, int) and stride >= 1):
         raise JaximpError(f"stride must be a positive integer, got {stride!r}")
     batched = {"q0": q0, "dq0": dq0, "f_ext": f_ext}
-    for name in in_axes:
+    for name in [a for a in in_axes if a in SCENARIO_AXES]:
         value = np.asarray(batched[name], dtype=float) if batched[name] is not None else None
         if value is None or value.shape[0] != n:
             raise JaximpError(f"{name} is named in in_axes, so it needs a leading axis of {n} settings; got {None if value is None else value.shape}")
@@ -324,6 +354,7 @@ def sweep(
             raise JaximpError(f"save_to must be a .npz path and needs keep='metrics', got {str(save_to)!r} with keep={keep!r}")
         inputs = [gains_np.K, gains_np.B, gains_np.F_d, *jax.tree_util.tree_leaves(ref)]
         inputs += [per_setting_inputs[k] if k in in_axes else shared[k] for k in SCENARIO_AXES]
+        inputs += [] if payload is None else [payload]
         fp = fingerprint(arm, (config, names, float(dt)), inputs)
         earlier = _resume(save_to, fp, n)
         if earlier is not None:
@@ -336,6 +367,8 @@ def sweep(
         idx = np.where(idx < n, idx, lo)  # pad the last chunk with copies of its first setting
         g = cast_gains(jax.tree_util.tree_map(lambda a: a[idx], gains_np))
         args = [ref, g] + [jnp.asarray(per_setting_inputs[k][idx], dtype) if k in in_axes else shared[k] for k in SCENARIO_AXES]
+        if payload is not None:
+            args.append(jnp.asarray(payload[idx], dtype))
         out = jax.tree_util.tree_map(np.asarray, fn(*args))
         valid = min(chunk, n - lo)
         outputs.append(jax.tree_util.tree_map(lambda a: a[:valid], out))

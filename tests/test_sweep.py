@@ -105,7 +105,9 @@ def test_sampling_helpers():
     "kwargs, message",
     [
         (dict(gains=jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT)), "one leading batch axis"),
-        (dict(in_axes=("payload",)), "in_axes may name"),
+        (dict(in_axes=("wall",)), "in_axes may name"),
+        (dict(in_axes=("payload",)), "payload holds one mass per setting"),
+        (dict(in_axes=("payload",), payload=[1.0, -1.0, 0, 0, 0, 0]), "payload must be 6 finite masses >= 0"),
         (dict(metrics=("rms_error",)), "unknown metrics \\['rms_error'\\]"),
         (dict(in_axes=("f_ext",)), "f_ext is named in in_axes, so it needs a leading axis of 6"),
         (dict(keep="all"), "keep must be 'metrics' or 'trajectories'"),
@@ -213,3 +215,21 @@ def test_killed_sweep_resumes_to_the_uninterrupted_table(arm, setup, tmp_path):
     other = sampling.scaled_grid(scenario.K_DEFAULT, scenario.B_DEFAULT, [0.3, 1.0, 3.0], [0.5, 2.5])
     with pytest.raises(JaximpError, match="holds a different sweep"):
         sweep(arm, ref, other, q0=q0, chunk=2, save_to=path)
+
+
+def test_per_setting_payloads_equal_runs_with_the_payload_in_the_model(arm, setup):
+    """payload=(B,) masses sweep one model whose payload body's mass differs per setting (MJX);
+    each equals simulate on jaximp.with_payload(arm, m), and 0 kg equals the bare arm."""
+    ref, q0, _ = setup
+    masses = np.array([0.0, 1.0, 4.0])
+    gains = jaximp.Gains(K=np.tile(scenario.K_DEFAULT, (3, 1)), B=np.tile(scenario.B_DEFAULT, (3, 1)))
+    res = sweep(arm, ref, gains, q0=q0, payload=masses, in_axes=("payload",), keep="trajectories", stride=1)
+    one = jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT)
+    for i, m in enumerate(masses):
+        loaded = jaximp.with_payload(arm, m) if m > 0 else arm
+        alone = jaximp.simulate(loaded, ref, one, q0=q0, engine="mjx")
+        np.testing.assert_allclose(res.trajectories.q[i], alone.q, atol=2e-5)
+        np.testing.assert_allclose(res.trajectories.tau[i], alone.tau, rtol=1e-4, atol=1e-3)
+    assert res.metrics["peak_torque"][2] > res.metrics["peak_torque"][0] + 10  # 4 kg is felt
+    with pytest.raises(JaximpError, match="payload holds one mass per setting"):
+        sweep(arm, ref, gains, q0=q0, payload=masses)
