@@ -8,6 +8,7 @@ functions close over (its MJX model holds the arrays).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from importlib import resources
 from pathlib import Path
 from typing import Sequence
@@ -110,6 +111,13 @@ def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.0
         raise ArmError(f"MuJoCo could not compile {arm.name} with a payload: {exc}") from exc
     loaded = _make_arm(model, spec, Path(arm.source), arm.ee_site, arm.torque_limit)
     return dataclasses.replace(loaded, name=f"{arm.name}+{mass:g}kg")
+
+
+@functools.lru_cache(maxsize=8)
+def payload_template(arm: Arm) -> Arm:
+    """``with_payload(arm, 1.0)``, shared: runs that set the payload's mass per setting or per
+    scenario (:meth:`jaximp.engine.MjxEngine.with_payload_mass`) compile once for it."""
+    return with_payload(arm, 1.0)
 
 
 def bundled_path(name: str) -> Path:

@@ -26,7 +26,7 @@ import numpy as np
 
 from jaximp import kinematics, linalg, scene
 from jaximp._mjx import mjx, put_model
-from jaximp.arm import Arm
+from jaximp.arm import PAYLOAD_BODY, Arm
 from jaximp.errors import JaximpError
 
 # Not re-exported by mujoco.mjx: back-substitution with the factor MJX already made, and dJ/dt.
@@ -90,10 +90,21 @@ class MjxEngine:
     def init(self, q0, dq0):
         return mjx.make_data(self.m).replace(qpos=q0, qvel=dq0)
 
-    def with_body_mass(self, body: int, mass):
-        """The engine with body ``body``'s mass set to ``mass`` (may be traced, e.g. one value per
-        vmapped setting) and its inertia scaled with it (same shape, same density)."""
+    def with_plane(self, point, solref):
+        """The engine with the scene's plane through ``point (3,)`` and both contact geoms'
+        ``solref (2,)`` set (may be traced: one wall per vmapped setting)."""
+        ids = [mujoco.mj_name2id(self.arm.mj_model, mujoco.mjtObj.mjOBJ_GEOM, name) for name in (scene.PLANE_GEOM, scene.EE_GEOM)]
+        m = self.m.replace(geom_pos=self.m.geom_pos.at[ids[0]].set(point),
+                           geom_solref=self.m.geom_solref.at[np.array(ids)].set(solref))
+        return dataclasses.replace(self, m=m)
+
+    def with_payload_mass(self, mass):
+        """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
+        ``mass`` (may be traced, e.g. one value per vmapped setting) and its inertia scaled with it."""
         model = self.arm.mj_model
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
+        if body < 0:
+            raise JaximpError(f"{self.arm.name} has no payload body; build it with jaximp.arm.payload_template")
         m0 = float(model.body_mass[body])
         chain = [body]
         while chain[-1] > 0:
@@ -428,6 +439,16 @@ class ChainEngine:
         qacc = jnp.stack(_cholesky_solve(A, [[force[k] for k in range(nv)]])[0])
         dq_next = dq + self.dt * qacc
         return (obs.qpos + self.dt * dq_next, dq_next), qacc, f_ext
+
+
+def with_model_params(engine, params: dict):
+    """The engine with per-run model parameters set: ``params`` may hold ``"payload"`` (mass, kg)
+    and ``"scene"`` (``(point (3,), solref (2,))`` of the wall); values may be traced."""
+    if "payload" in params:
+        engine = engine.with_payload_mass(params["payload"])
+    if "scene" in params:
+        engine = engine.with_plane(*params["scene"])
+    return engine
 
 
 def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):

@@ -43,7 +43,8 @@ WALL_SETTLE = 2.0
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """Everything a run needs besides the law: arm, reference, gains, and optionally a wall, the
-    initial joints ``q0 (nv,)`` (default: inverse kinematics) and an applied ``f_ext (T, 6)``.
+    initial joints ``q0 (nv,)`` (default: inverse kinematics), an applied ``f_ext (T, 6)`` and a
+    ``payload`` mass (kg) at the end effector (as :func:`jaximp.with_payload`).
 
     Example:
       >>> sc = Scenario(default_arm(), quintic(START, END, 1.0), Gains(K=K_DEFAULT, B=B_DEFAULT))
@@ -55,6 +56,7 @@ class Scenario:
     wall: Wall | None = None
     q0: np.ndarray | None = None
     f_ext: np.ndarray | None = None
+    payload: float = 0.0
 
 
 @functools.cache

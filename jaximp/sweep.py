@@ -15,19 +15,19 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from jaximp import compile as _compile
 from jaximp import metrics as _metrics
 from jaximp import rollout
-from jaximp.arm import PAYLOAD_BODY, Arm, with_payload
+from jaximp.arm import Arm, payload_template
 from jaximp.control import Gains
 from jaximp.errors import JaximpError, ResultFileError
 from jaximp.files import atomic_write, fingerprint
-from jaximp.engine import make_engine
+from jaximp.engine import make_engine, with_model_params
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
+from jaximp.scene import stack_walls
 from jaximp.trajectory import Reference
 
 DEFAULT_METRICS = (
@@ -42,7 +42,8 @@ DEFAULT_METRICS = (
     "saturation_fraction",
 )
 SCENARIO_AXES = ("q0", "dq0", "f_ext")
-BATCHABLE = SCENARIO_AXES + ("payload",)
+MODEL_AXES = ("payload", "scene")  # parameters of the MJX model, set per setting
+BATCHABLE = SCENARIO_AXES + MODEL_AXES
 # Upper bound on the floats a step keeps per setting when whole trajectories are stacked.
 _FLOATS_PER_STEP = 90
 FORMAT = "jaximp-sweep"
@@ -177,9 +178,8 @@ def bytes_per_setting(T: int, nv: int, itemsize: int) -> int:
     return int(T * (_FLOATS_PER_STEP + 4 * nv) * itemsize)
 
 
-def _per_setting(engine, config, names, keep, stride, F_d_metric, reference, gains, q0, dq0, f_ext, payload=None):
-    if payload is not None:
-        engine = engine.with_body_mass(_payload_body(engine.arm), payload)
+def _per_setting(engine, config, names, keep, stride, F_d_metric, model_axes, reference, gains, q0, dq0, f_ext, *model):
+    engine = with_model_params(engine, dict(zip(model_axes, model)))
     r = rollout.rollout(engine, config, reference, gains, q0, dq0, f_ext)
     out = {name: _metrics.ALL[name](r) for name in names}
     if F_d_metric:
@@ -191,24 +191,13 @@ def _per_setting(engine, config, names, keep, stride, F_d_metric, reference, gai
     return out
 
 
-def _payload_body(arm: Arm) -> int:
-    return mujoco.mj_name2id(arm.mj_model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
-
-
-@functools.lru_cache(maxsize=8)
-def _payload_arm(arm: Arm) -> Arm:
-    """The arm with a 1 kg payload body at the ee site, whose mass each setting then sets."""
-    return with_payload(arm, 1.0)
-
-
 @functools.lru_cache(maxsize=32)
 def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride: int, F_d_metric: bool, axes: tuple, n_devices: int, x64: bool):
     del x64  # cache key
     engine = make_engine(arm, dt, config.wall, config.engine)
-    per = functools.partial(_per_setting, engine, config, names, keep, stride, F_d_metric)
-    in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES)
-    if "payload" in axes:
-        in_axes += (0,)
+    model_axes = tuple(a for a in MODEL_AXES if a in axes)
+    per = functools.partial(_per_setting, engine, config, names, keep, stride, F_d_metric, model_axes)
+    in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES) + (0,) * len(model_axes)
     batched = jax.vmap(per, in_axes=in_axes)
     if n_devices > 1:
         mesh = Mesh(np.array(jax.devices()[:n_devices]), ("batch",))
@@ -256,7 +245,11 @@ def sweep(
       payload: ``(B,)`` payload masses (kg), one per setting (name ``"payload"`` in ``in_axes``):
         a solid sphere at the end-effector site, part of the model as with
         :func:`jaximp.with_payload`. Runs on the MJX engine (the fast path's masses are constants).
-      in_axes: which of ``"q0"``, ``"dq0"``, ``"f_ext"``, ``"payload"`` carry a leading batch axis.
+      scene: a :class:`jaximp.Wall`, or with ``"scene"`` in ``in_axes`` a sequence of ``B`` walls
+        (one per setting; they may differ in ``point`` and ``solref``, see
+        :func:`jaximp.scene.stack_walls`).
+      in_axes: which of ``"q0"``, ``"dq0"``, ``"f_ext"``, ``"payload"``, ``"scene"`` carry a
+        leading batch axis.
       chunk: settings per compiled call; default from ``memory_budget`` (bytes), rounded to a
         multiple of the device count. Every chunk has the same size (the last is padded), so the
         program compiles once.
@@ -279,6 +272,9 @@ def sweep(
       >>> grid = sampling.scaled_grid(sc.gains.K, sc.gains.B, np.logspace(-1, 1, 64), np.logspace(-1, 1, 64))
       >>> table = sweep(sc.arm, sc.reference, grid, save_to="sweep.npz")   # doctest: +SKIP
     """
+    walls = None
+    if "scene" in in_axes:
+        scene, *walls = stack_walls(scene if scene is not None else ())
     config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
     if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:
         raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling")
@@ -295,7 +291,9 @@ def sweep(
             raise JaximpError(f"payload must be {n} finite masses >= 0 (kg), one per setting; got shape {payload.shape}")
         if engine == "chain":
             raise JaximpError("per-setting payloads run on MJX; use engine='auto' or 'mjx'")
-        arm, config = _payload_arm(arm), dataclasses.replace(config, engine="mjx")
+        arm, config = payload_template(arm), dataclasses.replace(config, engine="mjx")
+    if walls is not None and len(walls[0]) != n:
+        raise JaximpError(f"scene is named in in_axes, so it needs {n} walls, one per setting; got {len(walls[0])}")
     unknown = set(metrics) - set(_metrics.ALL)
     if unknown:
         raise JaximpError(f"unknown metrics {sorted(unknown)}; available: {sorted(_metrics.ALL)}")
@@ -354,7 +352,7 @@ def sweep(
             raise JaximpError(f"save_to must be a .npz path and needs keep='metrics', got {str(save_to)!r} with keep={keep!r}")
         inputs = [gains_np.K, gains_np.B, gains_np.F_d, *jax.tree_util.tree_leaves(ref)]
         inputs += [per_setting_inputs[k] if k in in_axes else shared[k] for k in SCENARIO_AXES]
-        inputs += [] if payload is None else [payload]
+        inputs += ([] if payload is None else [payload]) + ([] if walls is None else walls)
         fp = fingerprint(arm, (config, names, float(dt)), inputs)
         earlier = _resume(save_to, fp, n)
         if earlier is not None:
@@ -369,6 +367,8 @@ def sweep(
         args = [ref, g] + [jnp.asarray(per_setting_inputs[k][idx], dtype) if k in in_axes else shared[k] for k in SCENARIO_AXES]
         if payload is not None:
             args.append(jnp.asarray(payload[idx], dtype))
+        if walls is not None:
+            args.append(tuple(jnp.asarray(a[idx], dtype) for a in walls))
         out = jax.tree_util.tree_map(np.asarray, fn(*args))
         valid = min(chunk, n - lo)
         outputs.append(jax.tree_util.tree_map(lambda a: a[:valid], out))

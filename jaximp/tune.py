@@ -28,7 +28,9 @@ from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
-from jaximp.engine import make_engine
+from jaximp.arm import payload_template, with_payload
+from jaximp.engine import make_engine, with_model_params
+from jaximp.scene import stack_walls
 from jaximp.simulate import make_config, prepare_inputs, simulate
 
 
@@ -128,19 +130,31 @@ class _RunState:
 
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
+    """Scenario inputs stacked on a leading axis, and the MJX model parameters that differ between
+    scenarios (``{"payload": (N,), "scene": ((N, 3), (N, 2))}``; empty when none do)."""
     arm, wall = scenarios[0].arm, scenarios[0].wall
     lengths = {len(s.reference) for s in scenarios}
     if len(lengths) != 1:
         raise JaximpError(f"all scenarios must have the same number of samples, got {sorted(lengths)}")
-    for s in scenarios[1:]:
-        if s.arm is not arm or s.wall != wall:
-            raise JaximpError("all scenarios must share one arm and one scene (wall)")
+    if any(s.arm is not arm for s in scenarios):
+        raise JaximpError("all scenarios must share one arm (vary the load with Scenario.payload)")
+    if any((s.wall is None) != (wall is None) for s in scenarios):
+        raise JaximpError("either every scenario has a wall or none has")
+    model = {}
+    payloads = np.array([float(s.payload) for s in scenarios])
+    if not np.all(np.isfinite(payloads) & (payloads >= 0)):
+        raise JaximpError(f"Scenario.payload must be a mass >= 0 (kg), got {payloads.tolist()}")
+    if np.any(payloads > 0):
+        arm, model["payload"] = payload_template(arm), payloads
+    if wall is not None and any(s.wall != wall for s in scenarios):
+        wall, points, solrefs = stack_walls(s.wall for s in scenarios)
+        model["scene"] = (points, solrefs)
     prepared = [prepare_inputs(arm, s.reference, s.q0, None, s.f_ext, dt) for s in scenarios]
     refs = tuple(jnp.stack([p[0][i] for p in prepared]) for i in range(5))
     q0 = jnp.stack([p[1] for p in prepared])
     dq0 = jnp.stack([p[2] for p in prepared])
     f_ext = jnp.stack([p[3] for p in prepared])
-    return arm, wall, refs, q0, dq0, f_ext, prepared[0][4]
+    return arm, wall, refs, q0, dq0, f_ext, prepared[0][4], model
 
 
 def tune(
@@ -214,7 +228,12 @@ def tune(
         raise JaximpError(f"save_to must be a .npz path, got {str(save_to)!r}")
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall)
-    arm, wall, refs, q0, dq0, f_ext, dt = _stack_scenarios(scenarios, dt)
+    arm, wall, refs, q0, dq0, f_ext, dt, model = _stack_scenarios(scenarios, dt)
+    if model:  # payloads or walls that differ between scenarios are MJX model parameters
+        if config.engine == "chain":
+            raise JaximpError("scenarios with payloads or differing walls run on MJX; use engine='auto' or 'mjx'")
+        config = dataclasses.replace(config, engine="mjx")
+    model = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), model)
     param = Diagonal() if param is None else param
     optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.05))
     engine = make_engine(arm, dt, wall, config.engine)
@@ -230,11 +249,11 @@ def tune(
     def loss_fn(th):
         gains = param.gains(th, F_d)
 
-        def one(ref, q, dq, f):
-            r = rollout.rollout(engine, config, ref, gains, q, dq, f, checkpoint=checkpoint, truncation=truncation)
+        def one(ref, q, dq, f, params):
+            r = rollout.rollout(with_model_params(engine, params), config, ref, gains, q, dq, f, checkpoint=checkpoint, truncation=truncation)
             return objective(r, F_d)
 
-        return jnp.mean(jax.vmap(one)(refs, q0, dq0, f_ext))
+        return jnp.mean(jax.vmap(one)(refs, q0, dq0, f_ext, model))
 
     def update(th, state):
         loss, grads = jax.value_and_grad(loss_fn)(th)
@@ -254,7 +273,7 @@ def tune(
     run = _RunState(theta=theta, opt_state=opt_state, best_theta=theta, best_loss=np.full(starts, np.inf))
     if save_to is not None:
         save_to = Path(save_to)
-        inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext]
+        inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext, *jax.tree_util.tree_leaves(model)]
         fp = fingerprint(arm, (objective, param, config, checkpoint, truncation, min_improvement), inputs)
         if save_to.exists():
             run = _RunState.load(save_to, fp, run)
@@ -298,7 +317,8 @@ def tune(
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, params), F_d))
     tuned = Gains(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
     first = scenarios[0]
-    run = lambda g: simulate(arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=wall, actuator=actuator, dt=dt, law_config=law_config).numpy()  # noqa: E731
+    first_arm = with_payload(first.arm, first.payload) if first.payload > 0 else first.arm
+    run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine).numpy()  # noqa: E731
     losses_all = np.stack(losses)
     return TuneResult(
         gains=tuned,

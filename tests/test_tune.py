@@ -172,3 +172,23 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path)
     np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
     with pytest.raises(JaximpError, match="holds a different tuning run"):
         tune(sc, jaximp.Gains(K=[60] * 6, B=[5] * 6), steps=6, save_to=path)
+
+
+def test_tune_averages_over_payloads_and_wall_placements(planar):
+    """Scenarios may differ in payload and wall placement (MJX model parameters per scenario): the
+    first loss is the mean of each scenario's loss run on its own."""
+    ref = planar_reference(planar, 0.1)
+    gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
+    x0 = ref.position[0]
+    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
+    walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0)) for d in (0.005, 0.01)]
+    scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
+    result = tune(scenarios, gains, steps=1)
+    objective = Objective()
+    alone = []
+    for sc in scenarios:
+        arm = jaximp.with_payload(planar, sc.payload) if sc.payload else planar
+        r = jaximp.simulate(arm, ref, gains, q0=Q0, scene=sc.wall, actuator=jaximp.Actuator(saturation="smooth"))
+        alone.append(float(objective(r, gains.F_d)))
+    assert alone[0] != pytest.approx(alone[1], rel=1e-3)
+    np.testing.assert_allclose(result.loss_history[0], np.mean(alone), rtol=1e-4)
