@@ -185,7 +185,9 @@ def sweep_heatmaps(table, K_values, B_values, K_label="K scale", B_label="B scal
     extent = [np.log10(B_values[0]), np.log10(B_values[-1]), np.log10(K_values[0]), np.log10(K_values[-1])]
     for ax, (data, title, log) in zip(axes, panels):
         shown = np.where(div, np.nan, data) if log else data
-        img = ax.imshow(np.log10(shown) if log else shown, origin="lower", aspect="auto", extent=extent, cmap="viridis")
+        # The stability map keeps its 0/1 scale even when every setting is stable.
+        limits = {} if log else {"vmin": 0.0, "vmax": 1.0}
+        img = ax.imshow(np.log10(shown) if log else shown, origin="lower", aspect="auto", extent=extent, cmap="viridis", **limits)
         cbar = fig.colorbar(img, ax=ax)
         cbar.set_label(f"log10 {title}" if log else title)
         ax.set_xlabel(f"log10 {B_label}")
