@@ -15,9 +15,10 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 def put_model(mj_model) -> "mjx.Model":
     """``mjx.put_model`` that builds concrete arrays even when first called inside a trace, so the
-    result can be cached and reused across traces."""
+    result can be cached and reused across traces. The model goes to this process's first device:
+    MJX's default, ``jax.devices()[0]``, belongs to process 0 under ``jax.distributed``."""
     with jax.ensure_compile_time_eval():
-        return mjx.put_model(mj_model)
+        return mjx.put_model(mj_model, device=jax.local_devices()[0])
 
 
 __all__ = ["mjx", "put_model"]

@@ -2,7 +2,7 @@
 several JAX devices, which must be decided before JAX starts its backend.
 
 Importing jaximp changes nothing; :func:`use_cpu_cores` is the one opt-in call (the CLI makes it
-for you). jaximp's sweeps then shard their batch across ``jax.devices()``.
+for you). jaximp's sweeps then shard their batch across ``jax.local_devices()``.
 """
 
 from __future__ import annotations

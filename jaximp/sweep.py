@@ -200,7 +200,7 @@ def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride
     in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES) + (0,) * len(model_axes)
     batched = jax.vmap(per, in_axes=in_axes)
     if n_devices > 1:
-        mesh = Mesh(np.array(jax.devices()[:n_devices]), ("batch",))
+        mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
         specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
         # The scan carry mixes batched and unbatched values; skip the varying-axes check.
         batched = jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
@@ -255,7 +255,8 @@ def sweep(
         program compiles once.
       metrics: names from :data:`jaximp.metrics.ALL`.
       keep: ``"metrics"``, or ``"trajectories"`` to also return every ``stride``-th sample.
-      devices: how many of ``jax.devices()`` to shard across (default all).
+      devices: how many of this process's devices (``jax.local_devices()``) to shard across
+        (default all; under ``jax.distributed`` each process sweeps its own settings).
       progress: a progress line per chunk on stderr (default: when stderr is a terminal), or a
         callable ``progress(done, total)`` called after each chunk.
       save_to: a ``.npz`` path. The settings finished so far are written there atomically after
@@ -324,9 +325,10 @@ def sweep(
                     raise JaximpError(f"q0 of settings {bad[:10].tolist()} is outside the joint limits")
             per_setting_inputs[name] = arr
 
-    n_dev = len(jax.devices()) if devices is None else int(devices)
-    if not 1 <= n_dev <= len(jax.devices()):
-        raise JaximpError(f"devices must be between 1 and {len(jax.devices())}, got {devices!r}")
+    local = len(jax.local_devices())
+    n_dev = local if devices is None else int(devices)
+    if not 1 <= n_dev <= local:
+        raise JaximpError(f"devices must be between 1 and {local}, got {devices!r}")
     T = len(reference)
     per_bytes = bytes_per_setting(T, arm.nv, jnp.dtype(dtype).itemsize)
     if chunk is None:

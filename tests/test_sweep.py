@@ -252,3 +252,41 @@ def test_per_setting_walls_equal_runs_with_each_wall(arm):
     tilted = jaximp.Wall(point=low.point, normal=(0, 0.1, 1.0))
     with pytest.raises(JaximpError, match="may only differ in point and solref"):
         sweep(arm, sc.reference, gains, q0=sc.q0, scene=[low, tilted], in_axes=("scene",))
+
+
+def test_sweep_across_processes_with_jax_distributed(arm, setup):
+    """The README's multi-host recipe with two local processes: each initialises jax.distributed,
+    sweeps every second setting on its own devices, and the union equals one process's sweep."""
+    import json
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    script = textwrap.dedent(
+        f"""
+        import json, sys
+        import jax
+        jax.distributed.initialize(coordinator_address="localhost:{port}", num_processes=2, process_id=int(sys.argv[1]))
+        import jaximp
+        from jaximp import sampling, scenario
+        from jaximp.sweep import sweep
+        arm = scenario.default_arm()
+        ref = jaximp.quintic(scenario.START, scenario.END, {DURATION}, 1e-3)
+        q0 = jaximp.solve_ik(arm, scenario.START)
+        g = sampling.scaled_grid(scenario.K_DEFAULT, scenario.B_DEFAULT, [0.3, 1.0, 3.0], [0.5, 2.0])
+        mine = jax.tree_util.tree_map(lambda a: a[jax.process_index()::jax.process_count()], g)
+        print("RESULT", json.dumps(sweep(arm, ref, mine, q0=q0).metrics["rms_position_error"].tolist()))
+        """
+    )
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    parts = []
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+        parts.append(json.loads(out.split("RESULT", 1)[1]))
+    ref, q0, gains = setup
+    whole = sweep(arm, ref, gains, q0=q0).metrics["rms_position_error"]
+    np.testing.assert_allclose(whole[0::2], parts[0], rtol=1e-6)
+    np.testing.assert_allclose(whole[1::2], parts[1], rtol=1e-6)
