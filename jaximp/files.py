@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaximp.errors import ResultFileError
+
 
 def atomic_write(path: Path, write) -> None:
     """Call ``write(f)`` on a temporary file next to ``path``, then rename it over ``path``: readers
@@ -29,6 +31,26 @@ def atomic_write(path: Path, write) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def read_npz(path: Path, fmt: str, version: int, kind: str) -> dict:
+    """The arrays of a jaximp ``.npz`` file tagged ``format == fmt``, checked before use.
+
+    Raises:
+      ResultFileError: missing, truncated or unreadable file, another format, or another version.
+    """
+    if not path.is_file():
+        raise ResultFileError(f"no {kind} file at {str(path)!r}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise ResultFileError(f"{path} is truncated or not a readable .npz file: {exc}") from exc
+    if str(data.get("format", "")) != fmt:
+        raise ResultFileError(f"{path} is not a jaximp {kind} (no format tag {fmt!r})")
+    if int(data["format_version"]) != version:
+        raise ResultFileError(f"{path} has {kind} format version {int(data['format_version'])}; this jaximp reads {version}")
+    return data
 
 
 def fingerprint(arm, options, arrays) -> str:

@@ -23,8 +23,8 @@ from jaximp import metrics as _metrics
 from jaximp import rollout
 from jaximp.arm import Arm, payload_template
 from jaximp.control import Gains
-from jaximp.errors import JaximpError, ResultFileError
-from jaximp.files import atomic_write, fingerprint
+from jaximp.errors import JaximpError
+from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.engine import make_engine, with_model_params
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 from jaximp.scene import stack_walls
@@ -128,21 +128,6 @@ class SweepResult:
         atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def _read_npz(path: Path) -> dict:
-    if not path.is_file():
-        raise ResultFileError(f"no sweep file at {str(path)!r}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise ResultFileError(f"{path} is truncated or not a readable .npz file: {exc}") from exc
-    if str(data.get("format", "")) != FORMAT:
-        raise ResultFileError(f"{path} is not a jaximp sweep (no format tag {FORMAT!r})")
-    if int(data["format_version"]) != FORMAT_VERSION:
-        raise ResultFileError(f"{path} has sweep format version {int(data['format_version'])}; this jaximp reads {FORMAT_VERSION}")
-    return data
-
-
 def _from_arrays(data: dict) -> SweepResult:
     metrics = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
     return SweepResult(Gains(K=data["K"], B=data["B"], F_d=data["F_d"]), metrics, data["diverged"], data["diverged_step"])
@@ -155,22 +140,21 @@ def load_sweep(path) -> SweepResult:
     Example:
       >>> table = load_sweep("sweep.npz")   # doctest: +SKIP
     """
-    return _from_arrays(_read_npz(Path(path)))
+    return _from_arrays(read_npz(Path(path), FORMAT, FORMAT_VERSION, "sweep"))
 
 
 def _resume(path: Path, fingerprint: str, n: int):
     """Finished outputs (as the chunk loop produces them) from an earlier run's ``save_to`` file."""
     if not path.exists():
         return None
-    data = _read_npz(path)
+    data = read_npz(path, FORMAT, FORMAT_VERSION, "sweep")
     if str(data.get("fingerprint", "")) != fingerprint or int(data.get("total", -1)) != n:
         raise JaximpError(
             f"{path} holds a different sweep (other gains, reference, arm or options); delete it or "
             "pass another save_to to start afresh"
         )
-    out = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
-    out.update(diverged=data["diverged"], diverged_step=data["diverged_step"])
-    return out
+    done = _from_arrays(data)
+    return dict(done.metrics, diverged=done.diverged, diverged_step=done.diverged_step)
 
 
 def bytes_per_setting(T: int, nv: int, itemsize: int) -> int:

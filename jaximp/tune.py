@@ -22,8 +22,8 @@ from jaximp import compile as _compile
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import Gains
-from jaximp.errors import JaximpError, ResultFileError
-from jaximp.files import atomic_write, fingerprint
+from jaximp.errors import JaximpError
+from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
@@ -107,13 +107,7 @@ class _RunState:
     @classmethod
     def load(cls, path: Path, fp: str, template: "_RunState") -> "_RunState":
         """The saved state, its pytrees rebuilt on the structure (and dtype) of ``template``'s."""
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except Exception as exc:
-            raise ResultFileError(f"{path} is truncated or not a readable .npz file: {exc}") from exc
-        if str(data.get("format", "")) != FORMAT or int(data.get("format_version", -1)) != FORMAT_VERSION:
-            raise ResultFileError(f"{path} is not a jaximp tuning state (format {FORMAT!r} version {FORMAT_VERSION})")
+        data = read_npz(path, FORMAT, FORMAT_VERSION, "tuning state")
         if str(data["fingerprint"]) != fp:
             raise JaximpError(f"{path} holds a different tuning run (other scenarios, gains, objective or options); "
                               "delete it or pass another save_to to start afresh")
