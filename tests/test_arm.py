@@ -198,3 +198,7 @@ def test_payload_adds_its_weight_at_the_end_effector(puma):
     assert heavy.nv == puma.nv and np.array_equal(heavy.torque_limit, puma.torque_limit)
     with pytest.raises(ArmError, match="payload mass must be a positive number of kg"):
         jaximp.with_payload(puma, 0.0)
+    with pytest.raises(ArmError, match="payload radius must be a positive number of m"):
+        jaximp.with_payload(puma, 1.0, radius=-0.1)
+    with pytest.raises(ArmError, match="payload com must be 3 finite coordinates"):
+        jaximp.with_payload(puma, 1.0, com=(0, 0))

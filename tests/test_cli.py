@@ -50,6 +50,8 @@ def test_simulate_option_errors_without_traceback(tmp_path, capsys):
     wrong.write_text('{"K": [1, 1, 1, 1, 1, 1], "B": [1, 1, 1, 1, 1, 1], "M": 3}')
     assert main(["simulate", "--gains", str(wrong)]) == 2
     assert "must hold keys K, B and optionally F_d" in capsys.readouterr().err
+    assert main(["tune", "--resume", "--out", str(tmp_path / "never")]) == 2
+    assert "--resume: no saved run at" in capsys.readouterr().err
 
 
 def test_tune_writes_gains_history_and_figures(tmp_path, capsys):

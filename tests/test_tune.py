@@ -136,6 +136,17 @@ def test_tune_bad_input(planar):
         tune([sc, other], sc.gains)
     with pytest.raises(JaximpError, match="weight position must be a non-negative number"):
         Objective(position=-1.0)
+    with pytest.raises(JaximpError, match="save_every must be a positive integer"):
+        tune(sc, sc.gains, save_every=0)
+    with pytest.raises(JaximpError, match="save_to must be a .npz path"):
+        tune(sc, sc.gains, save_to="state.json")
+    with pytest.raises(JaximpError, match="must share one arm"):
+        tune([sc, Scenario(jaximp.load_arm("planar2"), ref, sc.gains, q0=Q0)], sc.gains)
+    walled = Scenario(planar, ref, sc.gains, q0=Q0, wall=jaximp.Wall(point=(2.0, 0, 0)))
+    with pytest.raises(JaximpError, match="either every scenario has a wall or none has"):
+        tune([sc, walled], sc.gains)
+    with pytest.raises(JaximpError, match="Scenario.payload must be a mass >= 0"):
+        tune(Scenario(planar, ref, sc.gains, q0=Q0, payload=-1.0), sc.gains)
 
 
 def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path):
