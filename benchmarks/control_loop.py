@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 import jaximp  # noqa: E402
 from jaximp import rollout, sampling, scenario  # noqa: E402
-from jaximp.sweep import _compiled_chunk, sweep  # noqa: E402
+from jaximp.sweeping import _compiled_chunk, sweep  # noqa: E402
 
 
 def jaximp_row(arm, ref, q0, B, T):

@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 import jaximp  # noqa: E402
 from jaximp import scenario  # noqa: E402
-from jaximp.sweep import sweep  # noqa: E402
+from jaximp.sweeping import sweep  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 METRICS = ("rms_position_error", "peak_torque")

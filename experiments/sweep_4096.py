@@ -19,7 +19,7 @@ jax.config.update("jax_num_cpu_devices", 2)
 import numpy as np  # noqa: E402
 
 from jaximp import plots, sampling, scenario  # noqa: E402
-from jaximp.sweep import sweep  # noqa: E402
+from jaximp.sweeping import sweep  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 

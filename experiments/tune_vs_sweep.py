@@ -27,8 +27,8 @@ import numpy as np  # noqa: E402
 import jaximp  # noqa: E402
 from jaximp import metrics, optim, param, plots, sampling, scenario  # noqa: E402
 from jaximp.objectives import Objective  # noqa: E402
-from jaximp.sweep import sweep  # noqa: E402
-from jaximp.tune import tune  # noqa: E402
+from jaximp.sweeping import sweep  # noqa: E402
+from jaximp.tuning import tune  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 

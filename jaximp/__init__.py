@@ -1,5 +1,8 @@
 """jaximp: differentiable, batched impedance control of robot arms on JAX and MuJoCo MJX.
 
+The three verbs: :func:`simulate` (one run), :func:`sweep` (many settings at once) and
+:func:`tune` (gradient descent through the rollout).
+
 Importing jaximp changes no global JAX setting.
 """
 
@@ -15,6 +18,8 @@ from jaximp.kinematics import ee_jacobian, ee_pose
 from jaximp.result import Result, health_check, load_result
 from jaximp.scene import Wall
 from jaximp.simulate import simulate
+from jaximp.sweeping import SweepResult, load_sweep, sweep
+from jaximp.tuning import TuneResult, tune
 from jaximp.trajectory import Reference, arc, from_arrays, hold, quintic, waypoints
 
 __version__ = "0.1.0"
@@ -30,6 +35,8 @@ __all__ = [
     "Result",
     "ResultFileError",
     "SimulationWarning",
+    "SweepResult",
+    "TuneResult",
     "UnreachablePoseError",
     "Wall",
     "arc",
@@ -42,12 +49,15 @@ __all__ = [
     "jit",
     "load_arm",
     "load_result",
+    "load_sweep",
     "metrics",
     "quintic",
     "rotation",
     "simulate",
     "solve_ik",
+    "sweep",
     "trajectory",
+    "tune",
     "use_cpu_cores",
     "waypoints",
     "with_payload",

@@ -139,7 +139,7 @@ def _tune(args) -> int:
 
     from jaximp import metrics, optim, param, plots, scenario
     from jaximp.objectives import Objective
-    from jaximp.tune import tune
+    from jaximp.tuning import tune
 
     sc = scenario.default(duration=args.duration, dt=args.dt)
     gains0 = read_gains(args.gains) if args.gains else sc.gains

@@ -6,21 +6,40 @@ chain depth: a vmapped MJX step at B=64 ran 50x slower with them. They are switc
 compiled function, never through global flags, so users' own JAX code is untouched.
 
 JAX accepts compiler options only on a top-level jit. So a function wrapped here, when called
-inside someone else's trace (``jax.grad``, ``jax.vmap``, ``jax.jit``), runs as the plain function
-and joins that trace; wrap the outermost function in :func:`jit` to get the options there too.
+inside someone else's trace (``jax.grad``, ``jax.vmap``, ``jax.jit``), becomes a plain nested
+``jax.jit`` of that trace: a differentiated or vmapped call is then still compiled once and
+cached, but with XLA's default options. The serial-chain engine is staged so that it does not
+need the options (:mod:`jaximp.staging`); MJX does, and :func:`inside` lets ``simulate`` say so.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import threading
 
 import jax
 
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_state = threading.local()
 
 
 def _compiler_options() -> dict:
     return CPU_COMPILER_OPTIONS if jax.default_backend() == "cpu" else {}
+
+
+def inside() -> bool:
+    """True while a function wrapped by :func:`jit` is being traced with jaximp's options."""
+    return getattr(_state, "depth", 0) > 0
+
+
+@contextlib.contextmanager
+def _tracing():
+    _state.depth = getattr(_state, "depth", 0) + 1
+    try:
+        yield
+    finally:
+        _state.depth -= 1
 
 
 def jit(fn=None, **kwargs):
@@ -31,14 +50,21 @@ def jit(fn=None, **kwargs):
     """
     if fn is None:
         return functools.partial(jit, **kwargs)
+    nested = jax.jit(fn, **kwargs)
     kwargs.setdefault("compiler_options", _compiler_options())
-    compiled = jax.jit(fn, **kwargs)
+
+    @functools.wraps(fn)
+    def traced_here(*args, **kw):
+        with _tracing():
+            return fn(*args, **kw)
+
+    compiled = jax.jit(traced_here, **kwargs)
 
     @functools.wraps(fn)
     def call(*args, **kw):
         leaves = jax.tree_util.tree_leaves((args, kw))
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
-            return fn(*args, **kw)
+            return nested(*args, **kw)
         return compiled(*args, **kw)
 
     call.lower = compiled.lower

@@ -180,13 +180,22 @@ def impedance_wrench(gains: Gains, e, de):
     return gains.F_d + times(gains.K, e) + times(gains.B, de)
 
 
-def dls_damping(singular_values, config: LawConfig):
-    """Damping ``lambda^2`` of damped least squares: zero while the smallest singular value is above
-    the threshold, growing smoothly (C1) to ``max_damping^2`` as it goes to zero. An arm with fewer
-    than 6 joints has zero singular values in the 6-D task: full damping."""
-    s_min = singular_values[-1] if singular_values.shape[0] >= 6 else jnp.zeros((), singular_values.dtype)
-    ratio = jnp.clip(s_min / config.singular_threshold, 0.0, 1.0)
-    return config.max_damping**2 * (1.0 - ratio**2) ** 2
+def dls_damping(s_min_sq, config: LawConfig):
+    """Damping ``lambda^2`` of damped least squares from ``s_min_sq``, the square of the smallest
+    singular value of J (the smallest eigenvalue of ``J J^T``): zero while the singular value is
+    above the threshold, growing smoothly (C1, also in ``s_min_sq``) to ``max_damping^2`` as it
+    goes to zero."""
+    ratio_sq = jnp.clip(s_min_sq / config.singular_threshold**2, 0.0, 1.0)
+    return config.max_damping**2 * (1.0 - ratio_sq) ** 2
+
+
+def smallest_singular_value_sq(J):
+    """Square of the smallest singular value of ``J (6, nv)`` (:func:`jaximp.linalg.smallest_eigenvalue`
+    of ``J J^T``, no LAPACK call); zero for an arm with fewer than 6 joints, whose 6-D task
+    always has a singular direction."""
+    if J.shape[1] < 6:
+        return jnp.zeros((), J.dtype)
+    return linalg.smallest_eigenvalue(linalg.gram(J))
 
 
 def needs(config: LawConfig, nv: int):
@@ -210,19 +219,30 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest):
     F = impedance_wrench(gains, e, de)
     J = obs.jacobian
     if config.law == "full":
-        A = J @ obs.minv_jt + dls_damping(obs.singular_values, config) * jnp.eye(6, dtype=J.dtype)
-        F = F + jnp.linalg.solve(A, a_d - obs.jdot_dq)
+        # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
+        lam_sq = dls_damping(smallest_singular_value_sq(J), config)
+        A = _task_inertia_inverse(obs, lam_sq)
+        F = F + jnp.stack(linalg.cholesky_solve(A, [linalg.unstack(a_d - obs.jdot_dq)])[0])
     tau = linalg.rmatvec(J, F) + (obs.bias if config.compensation == "bias" else obs.gravity)
     if J.shape[1] > 6:
         tau = tau + _null_space_torque(obs, config, rest)
     return tau
 
 
+def _task_inertia_inverse(obs, shift):
+    """``J M^-1 J^T + shift I`` as nested lists of entries (symmetric, each computed once)."""
+    a, b = linalg.entries(obs.jacobian), linalg.entries(obs.minv_jt)
+    A = [[None] * 6 for _ in range(6)]
+    for i in range(6):
+        for j in range(i + 1):
+            A[i][j] = A[j][i] = linalg.total(*(x * b[k][j] for k, x in enumerate(a[i])), shift if i == j else 0.0)
+    return A
+
+
 def _null_space_torque(obs, config: LawConfig, rest):
     """Posture torque projected so it produces no end-effector acceleration: ``N^T tau0`` with the
-    dynamically consistent ``N = I - Jbar J``, ``Jbar = M^-1 J^T Lambda``."""
-    J = obs.jacobian
-    Lambda_inv = J @ obs.minv_jt + 1e-6 * jnp.eye(6, dtype=J.dtype)
-    Jbar = obs.minv_jt @ jnp.linalg.inv(Lambda_inv)
+    dynamically consistent ``N = I - Jbar J``, ``Jbar = M^-1 J^T Lambda``, so
+    ``N^T tau0 = tau0 - J^T Lambda (M^-1 J^T)^T tau0`` (one small Cholesky solve)."""
     tau0 = config.null_stiffness * (rest - obs.qpos) - config.null_damping * obs.qvel
-    return tau0 - J.T @ (Jbar.T @ tau0)
+    y = linalg.cholesky_solve(_task_inertia_inverse(obs, 1e-6), [linalg.unstack(linalg.rmatvec(obs.minv_jt, tau0))])[0]
+    return tau0 - linalg.rmatvec(obs.jacobian, jnp.stack(y))

@@ -10,7 +10,7 @@ Two implementations of one small interface, both pure JAX:
   for the mass matrix (plus armature) back from the tip, an unrolled Cholesky factorisation, and
   MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unrolled over the bodies
   at trace time and written on scalars, so under ``vmap`` every operation is elementwise over the
-  batch; each body is one staged computation (:func:`_staged`) so that XLA computes it once.
+  batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA computes it once.
 
 ``make_engine`` picks the chain when it applies (``engine="auto"``).
 """
@@ -26,6 +26,8 @@ import mujoco
 import numpy as np
 
 from jaximp import kinematics, linalg, scene
+from jaximp.linalg import cholesky_solve, is_constant, minus, mul, neg, total
+from jaximp.staging import staged
 from jaximp._mjx import mjx, put_model
 from jaximp.arm import PAYLOAD_BODY, Arm
 from jaximp.errors import JaximpError
@@ -53,7 +55,7 @@ class Observation:
     """What the law sees at one state.
 
     position ``(3,)``, rotation ``(3, 3)``, jacobian ``(6, nv)`` of the ee site (rows [v; w], base
-    axes), twist ``(6,)`` = J dq, singular_values of J, bias ``(nv,)`` = C(q, dq) dq + g(q),
+    axes), twist ``(6,)`` = J dq, bias ``(nv,)`` = C(q, dq) dq + g(q),
     qpos/qvel ``(nv,)``; when needed: gravity ``(nv,)`` g(q), minv_jt ``(nv, 6)`` M^-1 J^T, jdot_dq
     ``(6,)`` dJ/dt dq.
     """
@@ -62,7 +64,6 @@ class Observation:
     rotation: jax.Array
     jacobian: jax.Array
     twist: jax.Array
-    singular_values: jax.Array
     bias: jax.Array
     qpos: jax.Array
     qvel: jax.Array
@@ -70,15 +71,13 @@ class Observation:
     minv_jt: jax.Array | None = None
     jdot_dq: jax.Array | None = None
 
-    @property
-    def condition_number(self):
-        s = self.singular_values
-        return s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny)
 
-
-def _singular_values(J):
-    # Singular values only: their derivative is defined even when two coincide.
-    return jnp.linalg.svd(J, compute_uv=False)
+def condition_number(J):
+    """Condition number of Jacobians ``J (..., 6, nv)`` (ratio of extreme singular values). One
+    batched LAPACK call: the rollout computes it once per run from the stacked Jacobians, never
+    inside the step."""
+    s = jnp.linalg.svd(J, compute_uv=False)
+    return s[..., 0] / jnp.maximum(s[..., -1], jnp.finfo(s.dtype).tiny)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -141,11 +140,12 @@ class MjxEngine:
         if needs.gravity:
             still = mjx.com_vel(m, d.replace(qvel=jnp.zeros_like(d.qvel)))
             extra["gravity"] = mjx.rne(m, still).qfrc_bias
-        obs = Observation(p, R, J, J @ d.qvel, _singular_values(J), d.qfrc_bias, d.qpos, d.qvel, **extra)
+        obs = Observation(p, R, J, J @ d.qvel, d.qfrc_bias, d.qpos, d.qvel, **extra)
         return obs, d
 
-    def advance(self, work, obs: Observation, tau, f_ext):
+    def advance(self, work, obs: Observation, tau, f_ext, token=None):
         """``(next state, qacc, F_ext measured)`` from the observed data ``work``."""
+        del token  # as in observe
         m, d = self.m, work
         ctrl = jnp.asarray(self.arm.dof_to_ctrl(), tau.dtype) @ tau
         body = self.arm.ee_body_id
@@ -165,39 +165,50 @@ class MjxEngine:
 
 # ---------------------------------------------------------------- the serial-chain fast path
 # Small linear algebra on tuples of scalars: under vmap each scalar is a (B,) vector, so every
-# operation is elementwise (no batched tiny matmuls, gathers or scatters).
+# operation is elementwise (no batched tiny matmuls, gathers or scatters). The model's constants
+# are Python floats, folded at trace time by :mod:`jaximp.linalg`'s scalar helpers.
 
 
 def _mv(M, v):
-    return tuple(M[i][0] * v[0] + M[i][1] * v[1] + M[i][2] * v[2] for i in range(3))
+    return tuple(total(*(mul(M[i][k], v[k]) for k in range(3))) for i in range(3))
 
 
 def _mm(A, B):
-    return tuple(tuple(A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)) for i in range(3))
+    return tuple(tuple(total(*(mul(A[i][k], B[k][j]) for k in range(3))) for j in range(3)) for i in range(3))
 
 
-def _mt(M):
-    return tuple(tuple(M[j][i] for j in range(3)) for i in range(3))
+def _rirt(R, inertia):
+    """``R I R^T`` for a constant symmetric ``I``: six products, the rest by symmetry."""
+    RI = _mm(R, inertia)
+    out = [[None] * 3 for _ in range(3)]
+    for i in range(3):
+        for j in range(i, 3):
+            out[i][j] = out[j][i] = total(*(mul(RI[i][k], R[j][k]) for k in range(3)))
+    return tuple(tuple(row) for row in out)
 
 
 def _add(a, b):
-    return tuple(x + y for x, y in zip(a, b))
+    return tuple(total(x, y) for x, y in zip(a, b))
 
 
 def _sub(a, b):
-    return tuple(x - y for x, y in zip(a, b))
+    return tuple(minus(x, y) for x, y in zip(a, b))
 
 
 def _scale(a, s):
-    return tuple(x * s for x in a)
+    return tuple(mul(x, s) for x in a)
 
 
 def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return (
+        minus(mul(a[1], b[2]), mul(a[2], b[1])),
+        minus(mul(a[2], b[0]), mul(a[0], b[2])),
+        minus(mul(a[0], b[1]), mul(a[1], b[0])),
+    )
 
 
 def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return total(*(mul(x, y) for x, y in zip(a, b)))
 
 
 def _const3(v):
@@ -211,11 +222,12 @@ def _const33(M):
 def _axis_rotation(axis, c, s):
     """Rotation by angle (cos c, sin s) about a constant unit ``axis`` (Rodrigues), as scalars."""
     x, y, z = axis
-    t = 1.0 - c
+    t = minus(1.0, c)
+    xt, yt, zt = mul(x, t), mul(y, t), mul(z, t)
     return (
-        (c + x * x * t, x * y * t - z * s, x * z * t + y * s),
-        (y * x * t + z * s, c + y * y * t, y * z * t - x * s),
-        (z * x * t - y * s, z * y * t + x * s, c + z * z * t),
+        (total(c, mul(x, xt)), minus(mul(x, yt), mul(z, s)), total(mul(x, zt), mul(y, s))),
+        (total(mul(y, xt), mul(z, s)), total(c, mul(y, yt)), minus(mul(y, zt), mul(x, s))),
+        (minus(mul(z, xt), mul(y, s)), total(mul(z, yt), mul(x, s)), total(c, mul(z, zt))),
     )
 
 
@@ -240,55 +252,6 @@ def chain_unsupported(model: mujoco.MjModel) -> list[str]:
     return why
 
 
-def _cholesky_solve(A, rhs):
-    """Solve ``A X = rhs`` for SPD ``A`` (n x n nested lists of scalars) and a list of right-hand
-    side columns (each a list of n scalars): unrolled Cholesky and two triangular solves."""
-    n = len(A)
-    L = [[None] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            acc = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))
-            L[i][j] = jnp.sqrt(acc) if i == j else acc / L[j][j]
-    out = []
-    for b in rhs:
-        y = [None] * n
-        for i in range(n):
-            y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
-        x = [None] * n
-        for i in reversed(range(n)):
-            x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
-        out.append(x)
-    return out
-
-
-def _staged(fn, token, *args):
-    """``fn(*args)``, computed behind ``lax.cond(token, ...)`` when a ``token`` is given.
-
-    XLA's CPU fusion copies cheap producers into every consumer, so in an unrolled chain each
-    output would recompute the chain up to it (sines included: about 35 times per PUMA step). No
-    fusion crosses a conditional, so staging each body's computation stores its state once; an
-    optimisation barrier does not do this on CPU (XLA removes it before fusion). ``token`` is a
-    traced boolean, True at run time and not batched (the rollout passes ``k >= 0`` of its step
-    index); a batched one turns the cond into a select, still correct.
-
-    Derivatives go through ``fn`` itself, unstaged: reverse mode through the conditionals was no
-    faster at B = 64 and 3.8x slower alone (``python -m benchmarks.gradient``).
-    """
-    if token is None:
-        return fn(*args)
-    shapes = jax.eval_shape(fn, *args)
-
-    @jax.custom_jvp
-    def staged(token, *args):
-        return jax.lax.cond(token, fn, lambda *_: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes), *args)
-
-    @staged.defjvp
-    def _(primals, tangents):
-        return jax.jvp(fn, primals[1:], tangents[1:])
-
-    return staged(token, *args)
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class ChainEngine:
     """Hand-unrolled rigid-body chain (see the module docstring). State: ``(qpos, qvel)``.
@@ -296,7 +259,7 @@ class ChainEngine:
     Bodies are followed through their joint anchors (points on the hinge axes, whose motion is
     shared by parent and child), as in a world-frame recursive Newton-Euler: one pass out from the
     base for the kinematics and bias accelerations, one pass back for the bias forces and the
-    composite rigid bodies of the mass matrix, each body one :func:`_staged` computation.
+    composite rigid bodies of the mass matrix, each body one :func:`jaximp.staging.staged` computation.
     """
 
     arm: Arm
@@ -367,7 +330,7 @@ class ChainEngine:
             dw = _add(dw, _cross(w, spin))
             w = _add(w, spin)
         com = _add(p_b, _mv(R_b, body["ipos"]))
-        inertia = _mm(_mm(R_b, body["inertia"]), _mt(R_b))
+        inertia = _rirt(R_b, body["inertia"])
         return dict(R=R_b, p=p_b, o=o, axis=axis, com=com, inertia=inertia, w=w, dw=dw, acc=acc)
 
     def _forward(self, q, dq, token):
@@ -378,7 +341,7 @@ class ChainEngine:
         parent = dict(R=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), p=zero3, o=zero3, w=zero3, dw=zero3,
                       acc=tuple(-float(g) for g in self.arm.mj_model.opt.gravity))
         # Every joint's cosine and sine once, not again in each consumer of a body's state.
-        cos, sin = (linalg.unstack(a) for a in _staged(lambda q: (jnp.cos(q), jnp.sin(q)), token, q))
+        cos, sin = (linalg.unstack(a) for a in staged(lambda q: (jnp.cos(q), jnp.sin(q)), token, q))
         dq = linalg.unstack(dq)
         out = []
         for body in bodies:
@@ -387,7 +350,7 @@ class ChainEngine:
             # The base's state is constant: fold it into the first body rather than pass it in.
             fn = functools.partial(self._forward_body, body, parent) if not out else functools.partial(self._forward_body, body)
             args = joint if not out else (parent, *joint)
-            state = _staged(fn, token, *args)
+            state = staged(fn, token, *args)
             out.append(dict(state, mass=body["mass"], dof=body["dof"]))
             parent = state
         return out
@@ -406,11 +369,14 @@ class ChainEngine:
         N = _add(_add(nb, _cross(rc, fb)), child["N"])
         if o_child is not None:
             N = _add(N, _cross(_sub(o_child, o), child["F"]))
-        m = child["m"] + mass
+        m = total(child["m"], mass)
         h = _add(child["h"], _scale(com, mass))
         cc = _dot(com, com)
-        J = tuple(tuple(child["J"][i][j] + inertia[i][j] + mass * ((cc if i == j else 0.0) - com[i] * com[j]) for j in range(3))
-                  for i in range(3))
+        J = [[None] * 3 for _ in range(3)]
+        for i in range(3):
+            for j in range(i, 3):
+                J[i][j] = J[j][i] = total(child["J"][i][j], inertia[i][j], mul(mass, minus(cc if i == j else 0.0, mul(com[i], com[j]))))
+        J = tuple(tuple(row) for row in J)
         out = dict(F=F, N=N, m=m, h=h, J=J)
         axis = b["axis"]
         if axis is not None:
@@ -432,9 +398,9 @@ class ChainEngine:
             # Traced inputs are arguments (derivatives see them); constants are closed over.
             fn = functools.partial(self._backward_body, chain[i]["mass"], gravity)
             if o_child is None:  # the tip: nothing beyond it
-                res = _staged(functools.partial(fn, child=child, o_child=None), token, b)
+                res = staged(functools.partial(fn, child=child, o_child=None), token, b)
             else:
-                res = _staged(fn, token, b, child, o_child)
+                res = staged(fn, token, b, child, o_child)
             out[i] = res
             child, o_child = {k: res[k] for k in ("F", "N", "m", "h", "J")}, chain[i]["o"]
         return out
@@ -446,7 +412,7 @@ class ChainEngine:
 
     def observe(self, state, needs: Needs, token=None):
         """What the law sees at ``state``, and the work for :meth:`advance`. ``token``: see
-        :func:`_staged` (speed only; results are the same without it)."""
+        :func:`jaximp.staging.staged` (speed only; results are the same without it)."""
         q, dq = state
         nv = self.arm.nv
         chain = self._forward(q, dq, token)
@@ -455,55 +421,60 @@ class ChainEngine:
         ee = chain[site["body"]]
         s = _add(ee["p"], _mv(ee["R"], site["pos"]))
         R_s = _mm(ee["R"], site["rot"])
-        zero = jnp.zeros((), q.dtype)
+        stack = lambda xs: jnp.stack([jnp.asarray(x, q.dtype) for x in xs])  # noqa: E731  (constants too)
         by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
         # Site Jacobian: dofs of bodies up to the end effector's.
         cols = []
         for k in range(nv):
             b = chain[by_dof[k]]
-            cols.append(_cross(b["axis"], _sub(s, b["o"])) + b["axis"] if by_dof[k] <= site["body"] else (zero,) * 6)
+            cols.append(_cross(b["axis"], _sub(s, b["o"])) + b["axis"] if by_dof[k] <= site["body"] else (0.0,) * 6)
         # Mass matrix from the composite rigid bodies: M[i, j] = S_j . (L_i, P_i) for joint j at or
         # before joint i, S_j = (axis_j, o_j x axis_j); plus the rotor inertia on the diagonal.
         armature = self.arm.mj_model.dof_armature
         M = [[None] * nv for _ in range(nv)]
+        twists = [(chain[by_dof[j]]["axis"], _cross(chain[by_dof[j]]["o"], chain[by_dof[j]]["axis"])) for j in range(nv)]
         for i in range(nv):
             L, P = back[by_dof[i]]["L"], back[by_dof[i]]["P"]
             for j in range(nv):
                 if by_dof[j] <= by_dof[i]:
-                    a, o = chain[by_dof[j]]["axis"], chain[by_dof[j]]["o"]
-                    M[i][j] = _dot(a, L) + _dot(_cross(o, a), P) + (float(armature[i]) if i == j else 0.0)
+                    a, v0 = twists[j]
+                    M[i][j] = total(_dot(a, L), _dot(v0, P), float(armature[i]) if i == j else 0.0)
                     M[j][i] = M[i][j]
 
         extra = {}
         if needs.gravity:
-            extra["gravity"] = jnp.stack([back[by_dof[k]]["gravity"] for k in range(nv)])
+            extra["gravity"] = stack([back[by_dof[k]]["gravity"] for k in range(nv)])
         if needs.jdot_dq:
             gravity = tuple(float(gi) for gi in self.arm.mj_model.opt.gravity)
             a_s = _add(self._point_acc(ee, s), gravity)  # undo the gravity trick
-            extra["jdot_dq"] = jnp.stack(a_s + ee["dw"])
-        J = jnp.stack([jnp.stack(c) for c in cols], axis=-1)  # (6, nv)
+            extra["jdot_dq"] = stack(a_s + ee["dw"])
+        J = jnp.stack([stack(c) for c in cols], axis=-1)  # (6, nv)
         work = (M, cols)
         if needs.minv_jt:
-            minv_jt = _cholesky_solve(M, [[cols[k][r] for k in range(nv)] for r in range(6)])
-            extra["minv_jt"] = jnp.stack([jnp.stack(c) for c in minv_jt], axis=-1)
+            minv_jt = cholesky_solve(M, [[cols[k][r] for k in range(nv)] for r in range(6)])
+            extra["minv_jt"] = jnp.stack([stack(c) for c in minv_jt], axis=-1)
         dqs = linalg.unstack(dq)
-        twist = jnp.stack([sum(cols[k][r] * dqs[k] for k in range(nv)) for r in range(6)])
-        obs = Observation(jnp.stack(s), jnp.stack([jnp.stack(row) for row in R_s]), J, twist, _singular_values(J),
-                          jnp.stack([back[by_dof[k]]["bias"] for k in range(nv)]), q, dq, **extra)
+        twist = stack([total(*(mul(cols[k][r], dqs[k]) for k in range(nv))) for r in range(6)])
+        obs = Observation(stack(s), jnp.stack([stack(row) for row in R_s]), J, twist,
+                          stack([back[by_dof[k]]["bias"] for k in range(nv)]), q, dq, **extra)
         return obs, work
 
-    def advance(self, work, obs: Observation, tau, f_ext):
+    def advance(self, work, obs: Observation, tau, f_ext, token=None):
         """MuJoCo's Euler: ``(M + dt D) qacc = tau - bias - D dq + J^T F_ext``, then
-        ``dq += dt qacc``, ``q += dt dq``."""
+        ``dq += dt qacc``, ``q += dt dq``. Its derivative is staged (a Cholesky solve whose
+        transpose XLA would otherwise copy into every consumer); the forward fuses well as it is."""
+        return staged(self._advance, token, work, obs, tau, f_ext, primal=False)
+
+    def _advance(self, work, obs: Observation, tau, f_ext):
         M, cols = work
         nv = self.arm.nv
         damping = self.arm.mj_model.dof_damping
         dq = obs.qvel
         f = linalg.unstack(f_ext)
-        jt_f = jnp.stack([sum(cols[k][r] * f[r] for r in range(6)) for k in range(nv)])
+        jt_f = jnp.stack([jnp.asarray(total(*(mul(cols[k][r], f[r]) for r in range(6))), dq.dtype) for k in range(nv)])
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
-        A = [[M[i][j] + (self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)]
-        qacc = jnp.stack(_cholesky_solve(A, [linalg.unstack(force)])[0])
+        A = [[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)]
+        qacc = jnp.stack(cholesky_solve(A, [linalg.unstack(force)])[0])
         dq_next = dq + self.dt * qacc
         return (obs.qpos + self.dt * dq_next, dq_next), qacc, f_ext
 

@@ -12,6 +12,7 @@ concatenation. Static slices would transpose to zero pads, and XLA's CPU pad ker
 """
 
 import functools
+import math
 import operator
 
 import jax
@@ -29,23 +30,132 @@ def entries(A) -> list:
     return [unstack(row, -1) for row in unstack(A, -2)]
 
 
-def _sum(terms):
-    return functools.reduce(operator.add, terms)
+def is_constant(x) -> bool:
+    """A Python number: a model constant, folded at trace time by the scalar helpers below."""
+    return isinstance(x, (int, float))
+
+
+# Scalar helpers for code unrolled over tuples of scalars (the serial-chain engine, the laws'
+# small solves). Constants are folded at trace time: XLA keeps ``x * 0.0`` (it is NaN for
+# x = inf), and the axis-aligned frames of real arms are mostly zeros and ones, so folding
+# removes about half of a step's operations, forward and in every derivative.
+
+
+def mul(a, b):
+    if is_constant(b):
+        a, b = b, a
+    if is_constant(a):
+        if is_constant(b):
+            return float(a * b)
+        if a == 0:
+            return 0.0
+        if a == 1:
+            return b
+        if a == -1:
+            return -b
+    return a * b
+
+
+def total(*terms):
+    """Sum of scalars, constants folded (0.0 when every term is a zero constant)."""
+    const = sum(float(t) for t in terms if is_constant(t))
+    traced = [t for t in terms if not is_constant(t)]
+    if not traced:
+        return const
+    out = functools.reduce(operator.add, traced)
+    return out + const if const else out
+
+
+def neg(a):
+    return -float(a) if is_constant(a) else -a
+
+
+def minus(a, b):
+    if is_constant(b):
+        return total(a, -float(b))
+    return neg(b) if is_constant(a) and a == 0 else a - b
+
+
+def cholesky(A):
+    """Unrolled Cholesky factor of an SPD ``A`` (n x n nested lists of scalars): ``(L, inv)`` with
+    ``inv[i] = 1 / L[i][i]`` (multiplications fuse with their neighbours, XLA keeps divisions apart)."""
+    n = len(A)
+    L = [[None] * n for _ in range(n)]
+    inv = [None] * n
+    for i in range(n):
+        for j in range(i + 1):
+            acc = minus(A[i][j], total(*(mul(L[i][k], L[j][k]) for k in range(j))))
+            if i == j:
+                inv[i] = 1.0 / math.sqrt(acc) if is_constant(acc) else jax.lax.rsqrt(acc)
+                L[i][i] = mul(acc, inv[i])
+            else:
+                L[i][j] = mul(acc, inv[j])
+    return L, inv
+
+
+def solve_factored(factor, b):
+    """``x`` with ``L L^T x = b`` for ``factor = cholesky(A)`` and a list ``b`` of n scalars."""
+    L, inv = factor
+    n = len(L)
+    y = [None] * n
+    for i in range(n):
+        y[i] = mul(minus(b[i], total(*(mul(L[i][k], y[k]) for k in range(i)))), inv[i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = mul(minus(y[i], total(*(mul(L[k][i], x[k]) for k in range(i + 1, n)))), inv[i])
+    return x
+
+
+def cholesky_solve(A, rhs):
+    """Solve ``A X = rhs`` for SPD ``A`` (n x n nested lists of scalars) and a list of right-hand
+    side columns (each a list of n scalars): unrolled Cholesky and two triangular solves each."""
+    factor = cholesky(A)
+    return [solve_factored(factor, b) for b in rhs]
 
 
 def matvec(A, x):
     """``A @ x`` for ``A (..., m, n)``, ``x (..., n)``."""
     a, v = entries(A), unstack(x, -1)
-    return jnp.stack([_sum(a_ij * v_j for a_ij, v_j in zip(row, v)) for row in a], axis=-1)
+    return jnp.stack([total(*(a_ij * v_j for a_ij, v_j in zip(row, v))) for row in a], axis=-1)
 
 
 def rmatvec(A, x):
     """``A.T @ x`` for ``A (..., m, n)``, ``x (..., m)``."""
     a, v = entries(A), unstack(x, -1)
-    return jnp.stack([_sum(a[i][j] * v[i] for i in range(len(a))) for j in range(len(a[0]))], axis=-1)
+    return jnp.stack([total(*(a[i][j] * v[i] for i in range(len(a)))) for j in range(len(a[0]))], axis=-1)
 
 
 def matmul_t(A, B):
     """``A @ B.T`` for ``A (..., m, k)``, ``B (..., n, k)``."""
     a, b = entries(A), entries(B)
-    return jnp.stack([jnp.stack([_sum(x * y for x, y in zip(ra, rb)) for rb in b], axis=-1) for ra in a], axis=-2)
+    return jnp.stack([jnp.stack([total(*(x * y for x, y in zip(ra, rb))) for rb in b], axis=-1) for ra in a], axis=-2)
+
+
+def gram(J) -> list:
+    """``J J^T`` of ``J (6, n)`` as nested lists of entries (symmetric, each computed once)."""
+    a = entries(J)
+    G = [[None] * len(a) for _ in a]
+    for i in range(len(a)):
+        for j in range(i + 1):
+            G[i][j] = G[j][i] = total(*(x * y for x, y in zip(a[i], a[j])))
+    return G
+
+
+def smallest_eigenvalue(A, iterations: int = 8, shift: float = 1e-6):
+    """An estimate of the smallest eigenvalue of a symmetric positive semi-definite ``A`` (nested
+    lists of entries), by inverse iteration without any LAPACK call: ``A + shift I`` factored
+    once (unrolled Cholesky), ``iterations`` solves from a fixed start, then the Rayleigh
+    quotient. Never below the true value (a Rayleigh quotient), exact to rounding where the
+    smallest eigenvalue is well separated from the next (near a singularity, where it matters),
+    smooth and differentiable; ``shift`` keeps the factorisation finite at an exact singularity.
+    """
+    n = len(A)
+    shifted = [[total(A[i][j], shift if i == j else 0.0) for j in range(n)] for i in range(n)]
+    factor = cholesky(shifted)
+    v = [1.0 / math.sqrt(n)] * n
+    for _ in range(iterations):
+        w = solve_factored(factor, v)
+        scale = jax.lax.rsqrt(total(*(x * x for x in w)))
+        v = [x * scale for x in w]
+    Av = [total(*(mul(A[i][j], v[j]) for j in range(n))) for i in range(n)]
+    return jnp.maximum(total(*(x * y for x, y in zip(v, Av))), 0.0)

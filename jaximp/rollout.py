@@ -21,6 +21,7 @@ import mujoco
 
 from jaximp import actuator as act
 from jaximp import control, kinematics, scene
+from jaximp.engine import condition_number
 from jaximp.arm import Arm
 from jaximp.result import Result
 
@@ -101,7 +102,7 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     tau_cmd = control.torque(seen, ref, gains, config.law, rest)
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(config.actuator, carry.buffer, tau_cmd, limit)
-    next_state, qacc, F_ext = engine.advance(work, obs, tau, f_ext)
+    next_state, qacc, F_ext = engine.advance(work, obs, tau, f_ext, token)
 
     # Divergence: freeze at the last good state (keep the incoming state, not the new one).
     q_next, dq_next = engine.q(next_state), engine.dq(next_state)
@@ -124,14 +125,14 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
         R_d=R_d,
         dx_d=v_d,
         e=kinematics.pose_error(p_d, R_d, obs.position, obs.rotation),
-        cond_J=obs.condition_number,
+        J=obs.jacobian,
     )
     return Carry(new_state, buffer, alive, diverged_step), sample
 
 
 def rollout(
     engine, config: SimConfig, reference, gains: control.Gains, q0, dq0, f_ext, *,
-    checkpoint: bool = False, truncation: int | None = None,
+    checkpoint: bool = True, truncation: int | None = None,
 ) -> Result:
     """Closed-loop run over all reference samples. Pure: jit/vmap/grad it as you like.
 
@@ -141,7 +142,9 @@ def rollout(
         acceleration (T, 6))``.
       gains: unbatched :class:`jaximp.control.Gains`.
       q0, dq0: ``(nv,)`` initial state. f_ext: ``(T, 6)`` applied external wrench.
-      checkpoint: rematerialise each step in reverse mode (bounded memory for long gradients).
+      checkpoint: rematerialise each step in reverse mode: memory of one step instead of T, and
+        faster too on CPU (storing every step's intermediates costs more than recomputing them).
+        The forward run is the same either way.
       truncation: cut the gradient through the state every ``truncation`` steps (truncated
         backpropagation through time); the forward run is unchanged.
 
@@ -164,6 +167,9 @@ def rollout(
     T = time.shape[0]
     inputs = (jnp.arange(T), (position, rotation, velocity, acceleration), f_ext)
     final, samples = jax.lax.scan(body, carry, inputs)
+    # The condition number from the stacked Jacobians, once per run (one batched SVD, never in
+    # the step; dropped by XLA where nothing reads it).
+    samples["cond_J"] = condition_number(samples.pop("J"))
     return Result(
         time=time,
         tau_limit=jnp.asarray(engine.arm.torque_limit, q0.dtype),

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import actuator as act
-from jaximp.engine import ENGINES, make_engine
+from jaximp.engine import ENGINES, MjxEngine, make_engine
 from jaximp import compile as _compile
 from jaximp import control, rollout, scene
 from jaximp.arm import Arm
@@ -57,7 +57,12 @@ def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
     T = len(reference)
     if T < 2:
         raise JaximpError("reference needs at least 2 samples")
-    ref_dt = reference.dt
+    if _traced(reference.time):
+        if dt is None:
+            raise JaximpError("the reference's time stamps are traced (differentiated or vmapped): pass dt= to simulate")
+        ref_dt = dt
+    else:
+        ref_dt = reference.dt
     if dt is None:
         dt = ref_dt
     if not (np.isfinite(dt) and dt > 0):
@@ -65,32 +70,36 @@ def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
     if abs(dt - ref_dt) > 1e-9 * max(dt, 1e-12):
         raise JaximpError(f"dt={dt} differs from the reference's sample step {ref_dt}; resample the reference at dt")
     if q0 is None:
+        if _traced(reference.position) or _traced(reference.rotation):
+            raise JaximpError("the reference is traced (differentiated or vmapped): pass q0= (inverse kinematics runs outside traces)")
         q0 = solve_ik(arm, np.asarray(reference.position[0]), np.asarray(reference.rotation[0]))
-    q0 = _vector(q0, arm.nv, "q0")
-    lo, hi = arm.joint_range.T
-    outside = np.flatnonzero((q0 < lo - 1e-9) | (q0 > hi + 1e-9))
-    if outside.size:
-        names = [arm.joint_names[i] for i in outside]
-        raise JaximpError(f"q0 is outside the joint limits at {names}: {q0[outside].tolist()} not in {arm.joint_range[outside].tolist()}")
-    dq0 = np.zeros(arm.nv) if dq0 is None else _vector(dq0, arm.nv, "dq0")
-    if f_ext is None:
-        f_ext = np.zeros((T, 6))
-    f_ext = np.asarray(f_ext, dtype=float)
-    if f_ext.shape != (T, 6):
-        raise JaximpError(f"f_ext must have shape (T, 6) = ({T}, 6) to match the reference, got {f_ext.shape}")
-    if not np.all(np.isfinite(f_ext)):
-        raise JaximpError("f_ext contains NaN or inf")
+    q0 = _checked(q0, (arm.nv,), "q0")
+    if not _traced(q0):
+        lo, hi = arm.joint_range.T
+        outside = np.flatnonzero((q0 < lo - 1e-9) | (q0 > hi + 1e-9))
+        if outside.size:
+            names = [arm.joint_names[i] for i in outside]
+            raise JaximpError(f"q0 is outside the joint limits at {names}: {q0[outside].tolist()} not in {arm.joint_range[outside].tolist()}")
+    dq0 = np.zeros(arm.nv) if dq0 is None else _checked(dq0, (arm.nv,), "dq0")
+    f_ext = np.zeros((T, 6)) if f_ext is None else _checked(f_ext, (T, 6), "f_ext", f"(T, 6) = ({T}, 6) to match the reference")
     dtype = float_dtype()
     cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     ref = (cast(reference.time), cast(reference.position), cast(reference.rotation), cast(reference.velocity), cast(reference.acceleration))
     return ref, cast(q0), cast(dq0), cast(f_ext), float(dt)
 
 
-def _vector(value, n: int, name: str) -> np.ndarray:
-    v = np.asarray(value, dtype=float)
-    if v.shape != (n,):
-        raise JaximpError(f"{name} must have shape ({n},) for this arm, got {v.shape}")
-    if not np.all(np.isfinite(v)):
+def _traced(value) -> bool:
+    return isinstance(value, jax.core.Tracer)
+
+
+def _checked(value, shape: tuple, name: str, what: str | None = None):
+    """``value`` as a float array of ``shape``, finite; traced values (a user's ``jax.grad`` or
+    ``vmap`` with respect to them) are checked for shape only."""
+    what = what or f"{shape} for this arm"
+    v = value if _traced(value) else np.asarray(value, dtype=float)
+    if v.shape != shape:
+        raise JaximpError(f"{name} must have shape {what}, got {v.shape}")
+    if not _traced(v) and not np.all(np.isfinite(v)):
         raise JaximpError(f"{name} contains NaN or inf")
     return v
 
@@ -120,7 +129,7 @@ def simulate(
     dt: float | None = None,
     law_config: control.LawConfig | None = None,
     max_speed: float = 100.0,
-    checkpoint: bool = False,
+    checkpoint: bool = True,
     engine: str = "auto",
 ) -> Result:
     """Run the impedance-controlled arm along a reference at a fixed step.
@@ -139,15 +148,17 @@ def simulate(
         generators' default).
       law_config: singularity and null-space options (:class:`jaximp.control.LawConfig`).
       max_speed: joint speed that flags divergence.
-      checkpoint: rematerialise steps in reverse mode (for gradients of long runs).
+      checkpoint: rematerialise steps in reverse mode (see :func:`jaximp.rollout.rollout`; on
+        by default, it makes gradients faster and their memory bounded).
       engine: ``"auto"`` (the serial-chain fast path for contact-free serial arms, else MJX),
         ``"mjx"`` or ``"chain"`` (see :mod:`jaximp.engine`).
 
     Returns:
       a :class:`jaximp.Result` of ``T`` samples.
 
-    Under ``jax.grad``/``jax.vmap``/``jax.jit`` of your own, pass ``q0`` (inverse kinematics runs
-    outside traces) and wrap the outer function in :func:`jaximp.jit`.
+    Under ``jax.grad``/``jax.vmap``/``jax.jit``/``jax.jvp`` of your own, pass ``q0`` (inverse
+    kinematics runs outside traces). On the serial-chain fast path every idiom compiles and runs
+    at full speed; on MJX wrap the outer function in :func:`jaximp.jit` (simulate warns otherwise).
 
     Example:
       >>> from jaximp import scenario
@@ -160,12 +171,21 @@ def simulate(
     config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
     if not isinstance(gains, control.Gains):
         raise JaximpError(f"gains must be a jaximp.Gains, got {type(gains).__name__}")
-    if gains.batch_shape and not isinstance(gains.K, jax.core.Tracer):
+    if gains.batch_shape and not _traced(gains.K):
         raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
+    traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
+    if traced and not _compile.inside() and isinstance(make_engine(arm, dt, config.wall, config.engine), MjxEngine):
+        warnings.warn(
+            "simulate runs on MJX here (a contact scene or a model the fast path does not cover) inside a "
+            "jax.jit/grad/vmap of your own, which compiles with XLA's default CPU options: MJX's step can "
+            "then take minutes to compile and run tens of times slower. Wrap your outermost function in "
+            "jaximp.jit instead of jax.jit (see the README, 'Why a custom jit')",
+            SimulationWarning, stacklevel=2,
+        )
     result = fn(ref, cast_gains(gains), q0, dq0, f_ext)
-    if not isinstance(result.cond_J, jax.core.Tracer):
+    if not _traced(result.cond_J):
         _warn(result)
     return result
 

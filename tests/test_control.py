@@ -74,11 +74,29 @@ def test_law_matches_numpy(puma, x64, law, full_gains):
 def test_dls_damping_grows_smoothly_as_singular_value_drops():
     config = control.LawConfig(singular_threshold=0.1, max_damping=0.2)
     s = jnp.linspace(0.0, 0.2, 201)
-    lam2 = jax.vmap(lambda v: control.dls_damping(jnp.array([1.0, 1.0, 1.0, 1.0, 1.0, v]), config))(s)
+    lam2 = jax.vmap(lambda v: control.dls_damping(v**2, config))(s)
     assert float(lam2[0]) == pytest.approx(0.04) and float(lam2[-1]) == 0.0
     assert np.all(np.diff(np.asarray(lam2)) <= 1e-12)
-    slope = jax.vmap(jax.grad(lambda v: control.dls_damping(jnp.array([1.0, 1.0, 1.0, 1.0, 1.0, v]), config)))(s)
+    slope = jax.vmap(jax.grad(lambda v: control.dls_damping(v**2, config)))(s)
     assert np.all(np.isfinite(np.asarray(slope))) and abs(float(slope[100])) < 1e-6  # C1 at the threshold
+
+
+@pytest.mark.parametrize("s_min", [0.3, 0.04, 1e-3, 1e-5, 0.0])
+def test_smallest_singular_value_estimate_without_lapack(s_min, x64):
+    """The law's damping reads the smallest singular value from unrolled inverse iteration; it
+    agrees with the SVD wherever the damping is active and never drops below it elsewhere."""
+    rng = np.random.default_rng(3)
+    U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    J = U @ np.diag([1.2, 0.9, 0.6, 0.45, 0.35, s_min]) @ V.T
+    est = float(control.smallest_singular_value_sq(jnp.asarray(J)))
+    config = control.LawConfig()
+    if s_min > config.singular_threshold:  # not converged next to 0.35, but an upper bound: no damping
+        assert est >= s_min**2 * (1 - 1e-9) and float(control.dls_damping(est, config)) == 0.0
+    else:
+        assert est == pytest.approx(s_min**2, rel=1e-6, abs=1e-12)
+    hlo = jax.jit(control.smallest_singular_value_sq).lower(jnp.asarray(J)).as_text()
+    assert "lapack" not in hlo.lower() and "custom_call" not in hlo
 
 
 def test_gains_forms_and_batching():

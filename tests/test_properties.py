@@ -57,7 +57,7 @@ def test_damped_inverse_stays_bounded_as_the_jacobian_loses_rank(s_min, seed):
     V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
     s = np.array([1.0, 0.8, 0.6, 0.4, 0.2, 0.2 * s_min])
     J = U @ np.diag(s) @ V.T
-    lam2 = float(control.dls_damping(jnp.asarray(np.sort(s)[::-1]), config))
+    lam2 = float(control.dls_damping(float(np.min(s)) ** 2, config))
     # The damped inverse J^T (J J^T + lambda^2 I)^-1 has gains s / (s^2 + lambda(s)^2): 1/s above
     # the threshold, and at most about 1.07 / threshold as the smallest singular value goes to 0.
     gain = np.linalg.norm(J.T @ np.linalg.inv(J @ J.T + lam2 * np.eye(6)), 2)

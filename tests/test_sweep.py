@@ -16,7 +16,7 @@ import jaximp
 from jaximp import JaximpError, metrics, rollout, sampling, scenario
 from jaximp.engine import make_engine
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
-from jaximp.sweep import _compiled_chunk, load_sweep, sweep
+from jaximp.sweeping import _compiled_chunk, load_sweep, sweep
 
 DURATION = 0.3
 
@@ -179,7 +179,7 @@ def test_sharded_sweep_equals_unsharded(tmp_path):
         import numpy as np
         import jaximp
         from jaximp import sampling, scenario
-        from jaximp.sweep import sweep
+        from jaximp.sweeping import sweep
         assert len(jax.devices()) == 2
         arm = scenario.default_arm()
         ref = jaximp.quintic(scenario.START, scenario.END, 0.2, 1e-3)
@@ -205,7 +205,7 @@ def test_killed_sweep_resumes_to_the_uninterrupted_table(arm, setup, tmp_path):
         import os, signal
         import jaximp
         from jaximp import sampling, scenario
-        from jaximp.sweep import sweep
+        from jaximp.sweeping import sweep
         arm = scenario.default_arm()
         ref = jaximp.quintic(scenario.START, scenario.END, {DURATION}, 1e-3)
         q0 = jaximp.solve_ik(arm, scenario.START)
@@ -290,7 +290,7 @@ def test_sweep_across_processes_with_jax_distributed(arm, setup):
         jax.distributed.initialize(coordinator_address="localhost:{port}", num_processes=2, process_id=int(sys.argv[1]))
         import jaximp
         from jaximp import sampling, scenario
-        from jaximp.sweep import sweep
+        from jaximp.sweeping import sweep
         arm = scenario.default_arm()
         ref = jaximp.quintic(scenario.START, scenario.END, {DURATION}, 1e-3)
         q0 = jaximp.solve_ik(arm, scenario.START)

@@ -14,7 +14,7 @@ import jaximp
 from jaximp import JaximpError, metrics, param
 from jaximp.objectives import Objective
 from jaximp.scenario import Scenario
-from jaximp.tune import tune
+from jaximp.tuning import tune
 
 Q0 = np.array([0.6, -1.0])
 
@@ -159,7 +159,7 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path)
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         import jaximp
         from jaximp.scenario import Scenario
-        from jaximp.tune import tune
+        from jaximp.tuning import tune
         from test_tune import Q0, planar_reference
         planar = jaximp.load_arm("planar2")
         sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)

@@ -1,0 +1,87 @@
+"""Staging: computing a piece of the step once, in forward and in reverse mode.
+
+XLA's CPU fusion copies cheap producers into every consumer, so in the unrolled, scalar code of a
+rigid-body step each output would recompute everything before it (the sines of the chain about
+35 times per PUMA step; with the fusion emitters that are XLA's default since jaxlib 0.7 the
+compile time grows exponentially instead). No fusion crosses a conditional, so :func:`staged`
+puts a piece behind ``lax.cond(token, ...)``, and so does its derivative: the JVP is a second
+conditional, whose transpose (reverse mode) is a conditional again. The whole program, gradient
+included, is then safe under plain ``jax.jit``/``jax.grad`` without jaximp's compiler options.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaximp.linalg import is_constant
+
+
+def staged(fn, token, *args, primal: bool = True):
+    """``fn(*args)``, computed behind ``lax.cond(token, ...)`` when a ``token`` is given.
+
+    ``token`` is a traced boolean, True at run time and not batched (the rollout passes
+    ``k >= 0`` of its step index); a batched one turns the cond into a select, still correct.
+    ``token=None`` computes ``fn`` plainly. Python numbers among the arguments and results stay
+    outside the conditional, so constants keep folding across pieces. With ``primal=False`` only
+    the derivative is staged: for a piece whose plain forward code fuses well (the law), while its
+    derivative is the part that XLA would duplicate.
+    """
+    if token is None:
+        return fn(*args)
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    traced = [i for i, leaf in enumerate(leaves) if not is_constant(leaf)]
+    out_info = {}
+
+    def inner(*xs):
+        full = list(leaves)
+        for i, x in zip(traced, xs):
+            full[i] = x
+        out_leaves, out_info["tree"] = jax.tree_util.tree_flatten(fn(*jax.tree_util.tree_unflatten(tree, full)))
+        if "where" not in out_info:
+            # Decided on the first trace and kept: each distinct traced result leaves the
+            # conditional once (a symmetric matrix's entries are shared), numbers stay outside.
+            unique, out_info["where"], out_info["pick"] = {}, [], []
+            for i, leaf in enumerate(out_leaves):
+                if is_constant(leaf):
+                    out_info["where"].append((True, leaf))
+                else:
+                    if id(leaf) not in unique:
+                        unique[id(leaf)] = len(unique)
+                        out_info["pick"].append(i)
+                    out_info["where"].append((False, unique[id(leaf)]))
+        return [out_leaves[i] for i in out_info["pick"]]
+
+    xs = [leaves[i] for i in traced]
+    shapes = jax.eval_shape(inner, *xs)
+    zeros = lambda *_: [jnp.zeros(s.shape, s.dtype) for s in shapes]  # noqa: E731
+
+    @jax.custom_jvp
+    def run(token, *xs):
+        return jax.lax.cond(token, inner, zeros, *xs) if primal else inner(*xs)
+
+    inexact = lambda a: jnp.issubdtype(a.dtype, jnp.inexact)  # noqa: E731  (ints have float0 tangents)
+    float0 = lambda a: np.zeros(a.shape, jax.dtypes.float0)  # noqa: E731
+
+    @run.defjvp
+    def _(primals, tangents):
+        token, *xs = primals
+        floats = [i for i, x in enumerate(xs) if inexact(x)]
+        float_out = [i for i, s in enumerate(shapes) if inexact(s)]
+
+        def jvp(xs, dxs):
+            full = [float0(x) for x in xs]
+            for i, dx in zip(floats, dxs):
+                full[i] = dx
+            out, dout = jax.jvp(inner, tuple(xs), tuple(full))
+            return out, [dout[i] for i in float_out]
+
+        out, dout = jax.lax.cond(token, jvp, lambda *_: (zeros(), [zeros()[i] for i in float_out]), xs, [tangents[1 + i] for i in floats])
+        full = [float0(s) for s in shapes]
+        for i, d in zip(float_out, dout):
+            full[i] = d
+        return out, full
+
+    outs = run(token, *xs)
+    return jax.tree_util.tree_unflatten(out_info["tree"], [w if const else outs[w] for const, w in out_info["where"]])
