@@ -62,7 +62,13 @@ class Gains:
 
     def __post_init__(self):
         if not (_is_concrete(self.K) and _is_concrete(self.B)):
-            # Built from traced values (e.g. a tuning parameterisation): valid by construction.
+            # Built from traced values (e.g. a tuning parameterisation, or a user's jax.grad):
+            # not checked; numbers given beside them become arrays of the traced one's type.
+            dtype = (self.K if not _is_concrete(self.K) else self.B).dtype
+            for name in ("K", "B", "F_d"):
+                value = getattr(self, name)
+                if value is not None and not isinstance(value, jax.Array):
+                    object.__setattr__(self, name, jnp.asarray(value, dtype))
             if self.F_d is None:
                 object.__setattr__(self, "F_d", jnp.zeros(_batch(self.K) + (6,), self.K.dtype))
             return

@@ -310,3 +310,30 @@ def test_sweep_across_processes_with_jax_distributed(arm, setup):
     whole = sweep(arm, ref, gains, q0=q0).metrics["rms_position_error"]
     np.testing.assert_allclose(whole[0::2], parts[0], rtol=1e-6)
     np.testing.assert_allclose(whole[1::2], parts[1], rtol=1e-6)
+
+
+@pytest.mark.parametrize("devices", [1, 2])
+def test_no_law_engine_or_device_count_hangs(devices):
+    """Every law on both engines, B = 512, in a fresh process with ``devices`` host devices and a
+    time limit. Sharded over two devices, law "full" used to hang (LAPACK custom calls in the
+    step); the laws now call none."""
+    script = textwrap.dedent(
+        f"""
+        import jax
+        jax.config.update("jax_num_cpu_devices", {devices})
+        import numpy as np
+        import jaximp
+        from jaximp import sampling, scenario
+        arm = scenario.default_arm()
+        ref = jaximp.quintic(scenario.START, scenario.END, 0.01, 1e-3)
+        q0 = jaximp.solve_ik(arm, scenario.START)
+        g = sampling.random(512, (50, 500), (5, 50), seed=0)
+        for law in ("jt", "full"):
+            for engine in ("chain", "mjx"):
+                table = jaximp.sweep(arm, ref, g, q0=q0, law=law, engine=engine, devices={devices})
+                assert np.all(np.isfinite(table.metrics["rms_position_error"]))
+                print("DONE", law, engine, flush=True)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=420)
+    assert out.stdout.count("DONE") == 4, out.stdout + out.stderr[-3000:]

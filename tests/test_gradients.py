@@ -1,0 +1,97 @@
+"""Gradients in the idioms a JAX user writes, with ``simulate`` inside and no ``jaximp.jit``:
+each agrees with central finite differences (float64), and the compiled gradient program keeps
+the fast path's staging (the chain computed once per pass)."""
+
+import dataclasses
+import re
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaximp
+from jaximp import scenario
+
+from test_tune import Q0, planar_reference
+
+T = 40
+
+
+@pytest.fixture
+def problem(planar, x64):
+    ref = planar_reference(planar, (T - 1) * 1e-3)
+    K0, B0 = np.array([60.0, 60, 60, 5, 5, 5]), np.array([6.0, 6, 6, 0.5, 0.5, 0.5])
+
+    def loss(s, q0=jnp.asarray(Q0), dq0=jnp.zeros(2), position=jnp.asarray(ref.position), f_ext=jnp.zeros((T, 6))):
+        r = jaximp.simulate(planar, dataclasses.replace(ref, position=position), jaximp.Gains(K=K0 * s[0], B=B0 * s[1]),
+                            q0=q0, dq0=dq0, f_ext=f_ext)
+        return 1e6 * jnp.mean(jnp.sum(r.e[:, :3] ** 2, -1)) + jnp.sum(r.q[-1] ** 2)
+
+    args = (jnp.array([1.0, 1.0]), jnp.asarray(Q0), jnp.zeros(2), jnp.asarray(ref.position), jnp.zeros((T, 6)))
+    return loss, args
+
+
+def central_difference(loss, args, argnum, direction, h=1e-6):
+    def at(sign):
+        moved = list(args)
+        moved[argnum] = args[argnum] + sign * h * direction
+        return float(loss(*moved))
+
+    return (at(1) - at(-1)) / (2 * h)
+
+
+def test_every_idiom_gives_the_finite_difference_gradient(problem):
+    loss, args = problem
+    s = args[0]
+    fd = np.array([central_difference(loss, args, 0, e) for e in np.eye(2)])
+    grads = {
+        "grad": jax.grad(loss)(s),
+        "value_and_grad": jax.value_and_grad(loss)(s)[1],
+        "jit(grad)": jax.jit(jax.grad(loss))(s),
+        "vmap(grad)": jax.vmap(jax.grad(loss))(jnp.stack([s, s]))[1],
+        "jacfwd": jax.jacfwd(loss)(s),
+        "jvp": jnp.array([jax.jvp(loss, (s,), (e,))[1] for e in jnp.eye(2)]),
+    }
+    for name, g in grads.items():
+        np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, err_msg=name)
+
+
+@pytest.mark.parametrize("argnum, name", [(1, "q0"), (2, "dq0"), (3, "reference position"), (4, "f_ext")])
+def test_gradient_with_respect_to_the_scenario_inputs(problem, argnum, name):
+    loss, args = problem
+    direction = np.random.default_rng(argnum).normal(size=args[argnum].shape)
+    g = jax.jit(jax.grad(loss, argnums=argnum))(*args)
+    ad = float(np.sum(np.asarray(g) * direction))
+    fd = central_difference(loss, args, argnum, direction)
+    assert abs(ad) > 0 and abs(ad - fd) <= 1e-4 * abs(ad), (name, ad, fd)
+
+
+def test_compiled_gradient_computes_the_chain_once_per_pass():
+    """``jax.jit(jax.grad(loss))`` on the PUMA, compiled with XLA's default options (the fusion
+    emitters that made it hang before the derivatives were staged): the joints' sines and cosines
+    appear once in the forward pass and once where the backward pass recomputes the step, and
+    every body of the chain is a conditional in each pass."""
+    arm = scenario.default_arm()
+    ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
+    q0 = jaximp.solve_ik(arm, scenario.START)
+
+    def loss(K):
+        r = jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=scenario.B_DEFAULT), q0=q0)
+        return jnp.mean(jnp.sum(r.e[:, :3] ** 2, -1))
+
+    hlo = jax.jit(jax.grad(loss)).lower(jnp.asarray(scenario.K_DEFAULT, jnp.float32)).compile().as_text()
+    assert len(re.findall(r" sine\(", hlo)) <= 2 and len(re.findall(r" cosine\(", hlo)) <= 2
+    assert len(re.findall(r" conditional\(", hlo)) >= 3 * (arm.mj_model.nbody - 1)
+
+
+def test_mjx_inside_a_foreign_trace_warns(planar, x64):
+    ref = planar_reference(planar, 0.005)
+    loss = lambda K: jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=[5.0] * 6), q0=Q0, engine="mjx").q[-1, 0]  # noqa: E731
+    with pytest.warns(jaximp.SimulationWarning, match="Wrap your outermost function in jaximp.jit"):
+        jax.make_jaxpr(jax.grad(loss))(jnp.full(6, 50.0))
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        jaximp.jit(jax.grad(loss))(jnp.full(6, 50.0))
+    assert not any(issubclass(w.category, jaximp.SimulationWarning) for w in record)
