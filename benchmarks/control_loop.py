@@ -1,9 +1,9 @@
 """Env-steps/s of jaximp's full control loop (impedance law + physics) against C MuJoCo, in one
 process started with two JAX CPU devices (as C MuJoCo gets two threads).
 
-  python -m benchmarks.control_loop [--T 1000] [--B 1 64 1024 4096] [--precisions f32 f64]
+  python -m benchmarks.control_loop [--T 1000] [--B 1 64 1024 4096] [--precisions f32 f64] [--laws jt full]
 
-Rows: jaximp ``sweep`` (law "jt", default scenario, one chunk per call, sharded over the devices)
+Rows: jaximp ``sweep`` (laws "jt" and "full", default scenario, one chunk per call, sharded over the devices)
 for each batch size and precision: run time of a compiled call, compile time (first call minus a
 compiled call), XLA's temporary memory for the program. Baselines: ``mujoco.rollout`` with 2
 threads (open loop, physics only, same model and steps) and a Python ``mj_step`` loop with the same
@@ -29,14 +29,14 @@ from jaximp import rollout, sampling, scenario  # noqa: E402
 from jaximp.sweeping import _compiled_chunk, sweep  # noqa: E402
 
 
-def jaximp_row(arm, ref, q0, B, T):
+def jaximp_row(arm, ref, q0, B, T, law):
     """B = 1: one jitted rollout (``simulate``); larger B: a sharded ``sweep`` in one chunk."""
     gains = sampling.random(B, (50, 500), (5, 50), seed=0)
     if B == 1:
         one = jaximp.Gains(K=gains.K[0], B=gains.B[0])
-        run = lambda: jax.block_until_ready(jaximp.simulate(arm, ref, one, q0=q0).q)  # noqa: E731
+        run = lambda: jax.block_until_ready(jaximp.simulate(arm, ref, one, q0=q0, law=law).q)  # noqa: E731
     else:
-        run = lambda: sweep(arm, ref, gains, q0=q0, chunk=B, metrics=("rms_position_error", "peak_torque"))  # noqa: E731
+        run = lambda: sweep(arm, ref, gains, q0=q0, law=law, chunk=B, metrics=("rms_position_error", "peak_torque"))  # noqa: E731
     t = time.perf_counter()
     run()
     first = time.perf_counter() - t
@@ -49,13 +49,13 @@ def jaximp_row(arm, ref, q0, B, T):
             "diverged": int(np.sum(res.diverged)) if B > 1 else 0}
 
 
-def temp_bytes(arm, ref, q0, B):
+def temp_bytes(arm, ref, q0, B, law):
     """XLA's temporary buffer size for the sweep chunk program of batch B."""
     import jax.numpy as jnp
 
     from jaximp.simulate import cast_gains, make_config, prepare_inputs
 
-    config = make_config(law="jt")
+    config = make_config(law=law)
     r, q, dq, f, dt = prepare_inputs(arm, ref, q0, None, None, None)
     devices = len(jax.devices()) if B % len(jax.devices()) == 0 else 1
     fn = _compiled_chunk(arm, dt, config, ("rms_position_error", "peak_torque"), "metrics", 10, False, (), devices,
@@ -111,6 +111,7 @@ def main():
     parser.add_argument("--T", type=int, default=1000)
     parser.add_argument("--B", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
+    parser.add_argument("--laws", nargs="+", default=["jt", "full"])
     args = parser.parse_args()
     arm = scenario.default_arm()
     ref = jaximp.quintic(scenario.START, scenario.END, (args.T - 1) * 1e-3, 1e-3)
@@ -118,13 +119,14 @@ def main():
     T = len(ref)
 
     rows = []
-    for precision in args.precisions:
-        jax.config.update("jax_enable_x64", precision == "f64")
-        for B in args.B:
-            row = jaximp_row(arm, ref, q0, B, T)
-            row.update(precision=precision, temp_MB=temp_bytes(arm, ref, q0, B) / 1e6)
-            rows.append(row)
-            print(f"jaximp {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s  temp {row['temp_MB']:.1f} MB", flush=True)
+    for law in args.laws:
+        for precision in args.precisions:
+            jax.config.update("jax_enable_x64", precision == "f64")
+            for B in args.B:
+                row = jaximp_row(arm, ref, q0, B, T, law)
+                row.update(law=law, precision=precision, temp_MB=temp_bytes(arm, ref, q0, B, law) / 1e6)
+                rows.append(row)
+                print(f"jaximp {law} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s  temp {row['temp_MB']:.1f} MB", flush=True)
     jax.config.update("jax_enable_x64", False)
     baselines = [c_rollout_row(arm, q0, B, T) for B in sorted({b for b in args.B if b >= 64} | {1024, 4096})]
     loop = python_loop_row(arm, ref, q0, T)
@@ -134,11 +136,15 @@ def main():
     c_by_B = {r["B"]: r["steps_per_s"] for r in baselines}
     for r in rows:
         ratio = r["steps_per_s"] / c_by_B[r["B"]] if r["B"] in c_by_B else float("nan")
-        print(f"{'jaximp law+physics ' + r['precision']:<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{ratio:>20.2f}")
+        print(f"{'jaximp ' + r['law'] + ' + physics ' + r['precision']:<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{ratio:>20.2f}")
     for r in baselines:
         print(f"{'mujoco.rollout physics only':<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{1.0:>20.2f}")
     print(f"{'python mj_step loop + law':<34}{1:>6}{loop['steps_per_s']:>14,.0f}")
-    b1 = [r for r in rows if r["B"] == 1 and r["precision"] == "f32"]
+    jt = {(r["precision"], r["B"]): r["steps_per_s"] for r in rows if r["law"] == "jt"}
+    for r in rows:
+        if r["law"] == "full" and (r["precision"], r["B"]) in jt:
+            print(f"full / jt, {r['precision']} B={r['B']}: {r['steps_per_s'] / jt[(r['precision'], r['B'])]:.2f}")
+    b1 = [r for r in rows if r["B"] == 1 and r["precision"] == "f32" and r["law"] == "jt"]
     if b1:
         print(f"\njaximp B=1 f32 / python loop: {b1[0]['steps_per_s'] / loop['steps_per_s']:.2f}x")
     out = Path(__file__).parent / "results"

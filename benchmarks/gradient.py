@@ -1,9 +1,10 @@
 """Time of one gradient of a rollout loss relative to one forward rollout, and peak memory of
-reverse mode with and without checkpointing, measured in one process.
+reverse mode with and without checkpointing, measured in one process; then the JAX idioms a user
+writes with ``simulate`` inside (time to the first result, mostly compilation, and a second call).
 
-  python -m benchmarks.gradient [--T 5000] [--B 1 64]
+  python -m benchmarks.gradient [--T 5000] [--B 1 64] [--idiom-T 300]
 
-Prints a table and writes benchmarks/results/gradient.json. Memory is XLA's own accounting of the
+Prints tables and writes benchmarks/results/gradient.json. Memory is XLA's own accounting of the
 compiled program (temporary buffers), read with ``compiled.memory_analysis()``.
 """
 
@@ -37,11 +38,49 @@ def main():
     parser.add_argument("--T", type=int, default=5000)
     parser.add_argument("--B", type=int, nargs="+", default=[1, 64], help="settings vmapped in one call (one table each)")
     parser.add_argument("--engine", choices=["auto", "mjx", "chain"], default="auto")
+    parser.add_argument("--idiom-T", type=int, default=300, help="steps of the run in the idiom rows")
     args = parser.parse_args()
     results = [measure(args.T, B, args.engine) for B in args.B]
+    rows = idioms(args.idiom_T)
     out = Path(__file__).parent / "results"
     out.mkdir(exist_ok=True)
-    (out / "gradient.json").write_text(json.dumps({"T": args.T, "runs": results}, indent=2) + "\n")
+    (out / "gradient.json").write_text(json.dumps({"T": args.T, "runs": results, "idioms": rows}, indent=2) + "\n")
+
+
+def idioms(T):
+    """Each idiom on ``loss(s)``: mean squared position error of ``simulate`` (PUMA 560, T steps,
+    f32) with gains ``K0 s[0]``, ``B0 s[1]``; each idiom is a fresh function, so it compiles."""
+    arm = scenario.default_arm()
+    ref = jaximp.quintic(scenario.START, scenario.END, (T - 1) * 1e-3, 1e-3)
+    q0 = jaximp.solve_ik(arm, scenario.START)
+    K0, B0 = np.array(scenario.K_DEFAULT), np.array(scenario.B_DEFAULT)
+
+    def loss(s):
+        r = jaximp.simulate(arm, ref, jaximp.Gains(K=K0 * s[0], B=B0 * s[1]), q0=q0)
+        return jax.numpy.mean(jax.numpy.sum(r.e[:, :3] ** 2, -1))
+
+    s = jax.numpy.array([1.0, 1.0])
+    forms = {
+        "jaximp.jit(jax.grad(loss))": lambda: jaximp.jit(jax.grad(loss)),
+        "jax.jit(jax.grad(loss))": lambda: jax.jit(jax.grad(loss)),
+        "jax.grad(loss)": lambda: jax.grad(loss),
+        "jax.jit(jax.value_and_grad(loss))": lambda: jax.jit(jax.value_and_grad(loss)),
+        "jax.jit(jax.jacfwd(loss))": lambda: jax.jit(jax.jacfwd(loss)),
+        "jax.jit(jax.vmap(jax.grad(loss)))": lambda: jax.jit(jax.vmap(jax.grad(loss))),
+    }
+    rows = []
+    print(f"\nidioms, T = {T}, float32: {'first call (s)':>16}{'second call (s)':>17}")
+    for name, make in forms.items():
+        fn = make()
+        x = jax.numpy.stack([s, s]) if "vmap" in name else s
+        t = time.perf_counter()
+        jax.block_until_ready(fn(x))
+        first = time.perf_counter() - t
+        t = time.perf_counter()
+        jax.block_until_ready(fn(x))
+        rows.append({"idiom": name, "first_s": first, "second_s": time.perf_counter() - t})
+        print(f"{name:<36}{first:>16.1f}{rows[-1]['second_s']:>17.3f}", flush=True)
+    return rows
 
 
 def measure(T, B, engine_name):
