@@ -95,3 +95,12 @@ def test_mjx_inside_a_foreign_trace_warns(planar, x64):
         warnings.simplefilter("always")
         jaximp.jit(jax.grad(loss))(jnp.full(6, 50.0))
     assert not any(issubclass(w.category, jaximp.SimulationWarning) for w in record)
+
+
+def test_traced_reference_asks_for_dt_and_q0(planar):
+    ref = planar_reference(planar, 0.01)
+    gains = jaximp.Gains(K=[50.0] * 6, B=[5.0] * 6)
+    with pytest.raises(jaximp.JaximpError, match="time stamps are traced .*pass dt="):
+        jax.make_jaxpr(lambda t: jaximp.simulate(planar, dataclasses.replace(ref, time=t), gains, q0=Q0).q)(jnp.asarray(ref.time))
+    with pytest.raises(jaximp.JaximpError, match="reference is traced .*pass q0="):
+        jax.make_jaxpr(lambda p: jaximp.simulate(planar, dataclasses.replace(ref, position=p), gains).q)(jnp.asarray(ref.position))
