@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from jaximp import kinematics, linalg, scene
-from jaximp.linalg import cholesky_solve, is_constant, minus, mul, neg, total
+from jaximp.linalg import cholesky_solve, minus, mul, total
 from jaximp.staging import staged
 from jaximp._mjx import mjx, put_model
 from jaximp.arm import PAYLOAD_BODY, Arm
@@ -209,6 +209,11 @@ def _cross(a, b):
 
 def _dot(a, b):
     return total(*(mul(x, y) for x, y in zip(a, b)))
+
+
+def _stack(xs, dtype):
+    """Scalars, constants among them, as one ``(len(xs),)`` array of ``dtype``."""
+    return jnp.stack([jnp.asarray(x, dtype) for x in xs])
 
 
 def _const3(v):
@@ -421,7 +426,7 @@ class ChainEngine:
         ee = chain[site["body"]]
         s = _add(ee["p"], _mv(ee["R"], site["pos"]))
         R_s = _mm(ee["R"], site["rot"])
-        stack = lambda xs: jnp.stack([jnp.asarray(x, q.dtype) for x in xs])  # noqa: E731  (constants too)
+        stack = functools.partial(_stack, dtype=q.dtype)
         by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
         # Site Jacobian: dofs of bodies up to the end effector's.
         cols = []
@@ -471,7 +476,7 @@ class ChainEngine:
         damping = self.arm.mj_model.dof_damping
         dq = obs.qvel
         f = linalg.unstack(f_ext)
-        jt_f = jnp.stack([jnp.asarray(total(*(mul(cols[k][r], f[r]) for r in range(6))), dq.dtype) for k in range(nv)])
+        jt_f = _stack([total(*(mul(cols[k][r], f[r]) for r in range(6))) for k in range(nv)], dq.dtype)
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         A = [[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)]
         qacc = jnp.stack(cholesky_solve(A, [linalg.unstack(force)])[0])

@@ -1,4 +1,6 @@
-"""Small matrix products written out entry by entry.
+"""Small linear algebra written out entry by entry: matrix products on arrays, and scalar
+helpers, an unrolled Cholesky solve and a smallest-eigenvalue estimate on nested lists of
+scalars (the per-step code of the fast path and the laws; no LAPACK call).
 
 Under ``vmap`` a ``jnp.matmul`` of tiny matrices becomes a batched dot, and a ``jnp.sum`` over a
 tiny axis a reduction, both of which XLA's CPU backend runs slowly (a J^T f of a 6 x 6 Jacobian

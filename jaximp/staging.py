@@ -25,8 +25,8 @@ def staged(fn, token, *args, primal: bool = True):
     ``k >= 0`` of its step index); a batched one turns the cond into a select, still correct.
     ``token=None`` computes ``fn`` plainly. Python numbers among the arguments and results stay
     outside the conditional, so constants keep folding across pieces. With ``primal=False`` only
-    the derivative is staged: for a piece whose plain forward code fuses well (the law), while its
-    derivative is the part that XLA would duplicate.
+    the derivative is staged: for a piece whose plain forward code fuses well (the chain engine's
+    integration step), while its derivative is the part that XLA would duplicate.
     """
     if token is None:
         return fn(*args)
