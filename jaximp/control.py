@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import kinematics, linalg, pytree
+from jaximp.staging import stager
 from jaximp.errors import JaximpError
 
 LAWS = ("jt", "full")
@@ -195,13 +196,13 @@ def dls_damping(s_min_sq, config: LawConfig):
     return config.max_damping**2 * (1.0 - ratio_sq) ** 2
 
 
-def smallest_singular_value_sq(J):
+def smallest_singular_value_sq(J, stage=None):
     """Square of the smallest singular value of ``J (6, nv)`` (:func:`jaximp.linalg.smallest_eigenvalue`
-    of ``J J^T``, no LAPACK call); zero for an arm with fewer than 6 joints, whose 6-D task
-    always has a singular direction."""
+    of ``J J^T``, no LAPACK call, ``stage`` passed on); zero for an arm with fewer than 6 joints,
+    whose 6-D task always has a singular direction."""
     if J.shape[1] < 6:
         return jnp.zeros((), J.dtype)
-    return linalg.smallest_eigenvalue(linalg.gram(J))
+    return linalg.smallest_eigenvalue(linalg.gram(J), stage=stage)
 
 
 def needs(config: LawConfig, nv: int):
@@ -211,14 +212,17 @@ def needs(config: LawConfig, nv: int):
     return Needs(minv_jt=config.law == "full" or nv > 6, jdot_dq=config.law == "full", gravity=config.compensation == "gravity")
 
 
-def torque(obs, ref, gains: Gains, config: LawConfig, rest):
+def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
       obs: :class:`jaximp.engine.Observation` of the state (with what :func:`needs` asks for).
       ref: reference sample ``(p_d (3,), R_d (3, 3), v_d (6,), a_d (6,))``.
       rest: ``(nv,)`` null-space rest posture (used when nv > 6).
+      token: see :func:`jaximp.staging.staged`; the small solves are staged with it (speed only:
+        unstaged, XLA fuses each factor entry into every consumer and recomputes it there).
     """
+    stage = stager(token)
     p_d, R_d, v_d, a_d = ref
     e = kinematics.pose_error(p_d, R_d, obs.position, obs.rotation)
     de = v_d - obs.twist
@@ -226,18 +230,19 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest):
     J = obs.jacobian
     if config.law == "full":
         # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
-        lam_sq = dls_damping(smallest_singular_value_sq(J), config)
-        A = _task_inertia_inverse(obs, lam_sq)
-        F = F + jnp.stack(linalg.cholesky_solve(A, [linalg.unstack(a_d - obs.jdot_dq)])[0])
+        lam_sq = dls_damping(smallest_singular_value_sq(J, stage), config)
+        A = stage(_task_inertia_inverse, J, obs.minv_jt, lam_sq)
+        factor = stage(linalg.cholesky, A)
+        F = F + jnp.stack(stage(linalg.solve_factored, factor, linalg.unstack(a_d - obs.jdot_dq)))
     tau = linalg.rmatvec(J, F) + (obs.bias if config.compensation == "bias" else obs.gravity)
     if J.shape[1] > 6:
-        tau = tau + _null_space_torque(obs, config, rest)
+        tau = tau + _null_space_torque(obs, config, rest, stage)
     return tau
 
 
-def _task_inertia_inverse(obs, shift):
+def _task_inertia_inverse(J, minv_jt, shift):
     """``J M^-1 J^T + shift I`` as nested lists of entries (symmetric, each computed once)."""
-    a, b = linalg.entries(obs.jacobian), linalg.entries(obs.minv_jt)
+    a, b = linalg.entries(J), linalg.entries(minv_jt)
     A = [[None] * 6 for _ in range(6)]
     for i in range(6):
         for j in range(i + 1):
@@ -245,10 +250,11 @@ def _task_inertia_inverse(obs, shift):
     return A
 
 
-def _null_space_torque(obs, config: LawConfig, rest):
+def _null_space_torque(obs, config: LawConfig, rest, stage):
     """Posture torque projected so it produces no end-effector acceleration: ``N^T tau0`` with the
     dynamically consistent ``N = I - Jbar J``, ``Jbar = M^-1 J^T Lambda``, so
     ``N^T tau0 = tau0 - J^T Lambda (M^-1 J^T)^T tau0`` (one small Cholesky solve)."""
     tau0 = config.null_stiffness * (rest - obs.qpos) - config.null_damping * obs.qvel
-    y = linalg.cholesky_solve(_task_inertia_inverse(obs, 1e-6), [linalg.unstack(linalg.rmatvec(obs.minv_jt, tau0))])[0]
+    A = stage(_task_inertia_inverse, obs.jacobian, obs.minv_jt, 1e-6)
+    y = stage(linalg.solve_factored, stage(linalg.cholesky, A), linalg.unstack(linalg.rmatvec(obs.minv_jt, tau0)))
     return tau0 - linalg.rmatvec(obs.jacobian, jnp.stack(y))

@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from jaximp import kinematics, linalg, scene
-from jaximp.linalg import cholesky_solve, minus, mul, total
+from jaximp.linalg import minus, mul, total
 from jaximp.staging import staged
 from jaximp._mjx import mjx, put_model
 from jaximp.arm import PAYLOAD_BODY, Arm
@@ -209,6 +209,10 @@ def _cross(a, b):
 
 def _dot(a, b):
     return total(*(mul(x, y) for x, y in zip(a, b)))
+
+
+def _solve_columns(factor, columns):
+    return [linalg.solve_factored(factor, c) for c in columns]
 
 
 def _stack(xs, dtype):
@@ -454,9 +458,14 @@ class ChainEngine:
             a_s = _add(self._point_acc(ee, s), gravity)  # undo the gravity trick
             extra["jdot_dq"] = stack(a_s + ee["dw"])
         J = jnp.stack([stack(c) for c in cols], axis=-1)  # (6, nv)
-        work = (M, cols)
+        # Without joint damping the integration step's M + dt D is M itself: one factor for both.
+        # Factor and solves are staged: unstaged, XLA would recompute each factor entry in every
+        # consumer (the 36 entries of M^-1 J^T stacked as one fused kernel cost a third of a step).
+        damped = bool(np.any(self.arm.mj_model.dof_damping))
+        factor = staged(linalg.cholesky, token, M) if needs.minv_jt or not damped else None
+        work = (M, cols, None if damped else factor)
         if needs.minv_jt:
-            minv_jt = cholesky_solve(M, [[cols[k][r] for k in range(nv)] for r in range(6)])
+            minv_jt = staged(_solve_columns, token, factor, [[cols[k][r] for k in range(nv)] for r in range(6)])
             extra["minv_jt"] = jnp.stack([stack(c) for c in minv_jt], axis=-1)
         dqs = linalg.unstack(dq)
         twist = stack([total(*(mul(cols[k][r], dqs[k]) for k in range(nv))) for r in range(6)])
@@ -471,15 +480,16 @@ class ChainEngine:
         return staged(self._advance, token, work, obs, tau, f_ext, primal=False)
 
     def _advance(self, work, obs: Observation, tau, f_ext):
-        M, cols = work
+        M, cols, factor = work  # factor: of M, when there is no joint damping
         nv = self.arm.nv
         damping = self.arm.mj_model.dof_damping
         dq = obs.qvel
         f = linalg.unstack(f_ext)
         jt_f = _stack([total(*(mul(cols[k][r], f[r]) for r in range(6))) for k in range(nv)], dq.dtype)
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
-        A = [[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)]
-        qacc = jnp.stack(cholesky_solve(A, [linalg.unstack(force)])[0])
+        if factor is None:
+            factor = linalg.cholesky([[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)])
+        qacc = jnp.stack(linalg.solve_factored(factor, linalg.unstack(force)))
         dq_next = dq + self.dt * qacc
         return (obs.qpos + self.dt * dq_next, dq_next), qacc, f_ext
 

@@ -108,13 +108,6 @@ def solve_factored(factor, b):
     return x
 
 
-def cholesky_solve(A, rhs):
-    """Solve ``A X = rhs`` for SPD ``A`` (n x n nested lists of scalars) and a list of right-hand
-    side columns (each a list of n scalars): unrolled Cholesky and two triangular solves each."""
-    factor = cholesky(A)
-    return [solve_factored(factor, b) for b in rhs]
-
-
 def matvec(A, x):
     """``A @ x`` for ``A (..., m, n)``, ``x (..., n)``."""
     a, v = entries(A), unstack(x, -1)
@@ -143,21 +136,28 @@ def gram(J) -> list:
     return G
 
 
-def smallest_eigenvalue(A, iterations: int = 8, shift: float = 1e-6):
+def smallest_eigenvalue(A, iterations: int = 8, shift: float = 1e-6, stage=None):
     """An estimate of the smallest eigenvalue of a symmetric positive semi-definite ``A`` (nested
     lists of entries), by inverse iteration without any LAPACK call: ``A + shift I`` factored
     once (unrolled Cholesky), ``iterations`` solves from a fixed start, then the Rayleigh
     quotient. Never below the true value (a Rayleigh quotient), exact to rounding where the
     smallest eigenvalue is well separated from the next (near a singularity, where it matters),
     smooth and differentiable; ``shift`` keeps the factorisation finite at an exact singularity.
+    ``stage(fn, *args)``, if given, runs the factorisation and each iteration (e.g.
+    :func:`jaximp.staging.stager`), so that a fusing compiler computes each once.
     """
+    stage = stage or (lambda fn, *args: fn(*args))
     n = len(A)
     shifted = [[total(A[i][j], shift if i == j else 0.0) for j in range(n)] for i in range(n)]
-    factor = cholesky(shifted)
-    v = [1.0 / math.sqrt(n)] * n
-    for _ in range(iterations):
+    factor = stage(cholesky, shifted)
+
+    def iteration(factor, v):
         w = solve_factored(factor, v)
         scale = jax.lax.rsqrt(total(*(x * x for x in w)))
-        v = [x * scale for x in w]
+        return [x * scale for x in w]
+
+    v = [1.0 / math.sqrt(n)] * n
+    for _ in range(iterations):
+        v = stage(iteration, factor, v)
     Av = [total(*(mul(A[i][j], v[j]) for j in range(n))) for i in range(n)]
     return jnp.maximum(total(*(x * y for x, y in zip(v, Av))), 0.0)

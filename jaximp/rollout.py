@@ -99,7 +99,7 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
         seen, _ = engine.observe(engine.with_state(carry.state, q_meas, dq_meas), needs, token)
     else:
         seen = obs
-    tau_cmd = control.torque(seen, ref, gains, config.law, rest)
+    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token)
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(config.actuator, carry.buffer, tau_cmd, limit)
     next_state, qacc, F_ext = engine.advance(work, obs, tau, f_ext, token)

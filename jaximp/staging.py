@@ -85,3 +85,8 @@ def staged(fn, token, *args, primal: bool = True):
 
     outs = run(token, *xs)
     return jax.tree_util.tree_unflatten(out_info["tree"], [w if const else outs[w] for const, w in out_info["where"]])
+
+
+def stager(token):
+    """``stage(fn, *args)``: :func:`staged` with this ``token`` (a plain call when it is None)."""
+    return lambda fn, *args: staged(fn, token, *args)

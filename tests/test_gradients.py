@@ -104,3 +104,29 @@ def test_traced_reference_asks_for_dt_and_q0(planar):
         jax.make_jaxpr(lambda t: jaximp.simulate(planar, dataclasses.replace(ref, time=t), gains, q0=Q0).q)(jnp.asarray(ref.time))
     with pytest.raises(jaximp.JaximpError, match="reference is traced .*pass q0="):
         jax.make_jaxpr(lambda p: jaximp.simulate(planar, dataclasses.replace(ref, position=p), gains).q)(jnp.asarray(ref.position))
+
+
+def test_full_law_gradient_on_the_puma_with_damped_least_squares(x64):
+    """The operational-space law's staged pieces (smallest singular value by inverse iteration,
+    task-space Cholesky solve, M^-1 J^T) differentiate correctly: a threshold above every singular
+    value keeps the damping active, so its derivative is in the gradient. ``vmap`` of
+    ``value_and_grad`` over two references gives each one's own loss (the staged conditionals
+    under a batched reference)."""
+    arm = scenario.default_arm()
+    ref = jaximp.quintic(scenario.START, scenario.END, 0.015, 1e-3)
+    q0 = jnp.asarray(jaximp.solve_ik(arm, scenario.START))
+    config = jaximp.LawConfig(law="full", singular_threshold=5.0, max_damping=0.5)
+
+    def loss(s, position):
+        gains = jaximp.Gains(K=jnp.asarray(scenario.K_DEFAULT) * s[0], B=jnp.asarray(scenario.B_DEFAULT) * s[1])
+        r = jaximp.simulate(arm, dataclasses.replace(ref, position=position), gains, q0=q0, law="full", law_config=config)
+        return 1e6 * jnp.mean(jnp.sum(r.e[:, :3] ** 2, -1)) + jnp.sum(r.dq[-1] ** 2)
+
+    s, position = jnp.array([1.0, 1.0]), jnp.asarray(ref.position)
+    f = jax.jit(loss)
+    fd = np.array([(float(f(s + 1e-6 * e, position)) - float(f(s - 1e-6 * e, position))) / 2e-6 for e in np.eye(2)])
+    np.testing.assert_allclose(np.asarray(jax.jit(jax.grad(loss))(s, position)), fd, rtol=1e-4)
+    positions = jnp.stack([position, position + jnp.array([0.0, 0.0, 0.01])])
+    values, grads = jax.jit(jax.vmap(jax.value_and_grad(loss), in_axes=(None, 0)))(s, positions)
+    np.testing.assert_allclose(np.asarray(values), [float(f(s, p)) for p in positions], rtol=1e-10)
+    assert np.all(np.isfinite(np.asarray(grads))) and float(jnp.abs(grads[1] - grads[0]).max()) > 0
