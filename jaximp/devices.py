@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 
 import jax
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from jaximp.errors import JaximpError
 
@@ -45,3 +47,25 @@ def use_cpu_cores(n: int | None = None) -> int:
             "kernel in a notebook)."
         ) from exc
     return n
+
+
+def count(devices: int | None) -> int:
+    """How many of this process's devices (``jax.local_devices()``) to shard across: all of them
+    by default, else ``devices``, checked."""
+    local = len(jax.local_devices())
+    n = local if devices is None else devices
+    if not (isinstance(n, (int, np.integer)) and 1 <= n <= local):
+        raise JaximpError(f"devices must be between 1 and {local}, got {devices!r}")
+    return int(n)
+
+
+def shard_batch(fn, n_devices: int, in_axes: tuple):
+    """``fn``, a function batched along axis 0 of the arguments whose ``in_axes`` entry is 0 (the
+    others are shared), run with that axis split over the first ``n_devices`` devices (unchanged
+    for one). The batch must be a multiple of ``n_devices``; outputs are batched along axis 0."""
+    if n_devices == 1:
+        return fn
+    mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
+    specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
+    # A rollout's scan carry mixes batched and unbatched values; skip the varying-axes check.
+    return jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)

@@ -16,9 +16,9 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
 
 from jaximp import compile as _compile
+from jaximp import devices as _devices
 from jaximp import metrics as _metrics
 from jaximp import rollout
 from jaximp.arm import Arm, payload_template
@@ -182,13 +182,7 @@ def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride
     model_axes = tuple(a for a in MODEL_AXES if a in axes)
     per = functools.partial(_per_setting, engine, config, names, keep, stride, F_d_metric, model_axes)
     in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES) + (0,) * len(model_axes)
-    batched = jax.vmap(per, in_axes=in_axes)
-    if n_devices > 1:
-        mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
-        specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
-        # The scan carry mixes batched and unbatched values; skip the varying-axes check.
-        batched = jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
-    return _compile.jit(batched)
+    return _compile.jit(_devices.shard_batch(jax.vmap(per, in_axes=in_axes), n_devices, in_axes))
 
 
 def sweep(
@@ -309,10 +303,7 @@ def sweep(
                     raise JaximpError(f"q0 of settings {bad[:10].tolist()} is outside the joint limits")
             per_setting_inputs[name] = arr
 
-    local = len(jax.local_devices())
-    n_dev = local if devices is None else int(devices)
-    if not 1 <= n_dev <= local:
-        raise JaximpError(f"devices must be between 1 and {local}, got {devices!r}")
+    n_dev = _devices.count(devices)
     T = len(reference)
     per_bytes = bytes_per_setting(T, arm.nv, jnp.dtype(dtype).itemsize)
     if chunk is None:

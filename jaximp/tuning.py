@@ -1,9 +1,11 @@
 """``tune``: gradient descent on impedance gains through the whole closed-loop rollout.
 
-One jitted update differentiates the objective, averaged over a batch of scenarios (``vmap``),
-with respect to unconstrained parameters (:mod:`jaximp.param`), and optionally runs several
-starting gains at once (multi-start, another ``vmap``). Reverse mode rematerialises each step
-(``jax.checkpoint``), so memory stays bounded on long rollouts.
+One jitted update differentiates the objective, averaged over a batch of scenarios, with respect
+to unconstrained parameters (:mod:`jaximp.param`), for one or several starting gains at once
+(multi-start). Every (start, scenario) pair is one row of a single batch, sharded across the
+process's devices as :func:`jaximp.sweep` shards its settings; each start's gradient is the mean
+of its rows'. Reverse mode rematerialises each step (``jax.checkpoint``), so memory stays bounded
+on long rollouts.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import compile as _compile
+from jaximp import devices as _devices
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import Gains
@@ -69,6 +72,11 @@ class TuneResult:
     nonfinite_gradients: int
     wall_time: float
 
+
+# Sharding a gradient batch pays only from about this many rows per device: a step's fixed cost
+# (thousands of small kernels) dominates below it, and two devices then ran 0.6x the speed of one
+# (benchmarks/tune_devices.py: 64 rows 0.62x, 128 rows 1.04x, 256 rows 1.31x, 1024 rows 1.50x).
+_MIN_ROWS_PER_DEVICE = 64
 
 FORMAT = "jaximp-tune-state"
 FORMAT_VERSION = 1
@@ -170,6 +178,7 @@ def tune(
     progress=None,
     save_to=None,
     save_every: int = 10,
+    devices: int | None = None,
 ) -> TuneResult:
     """Tune impedance gains by gradient descent through the rollout.
 
@@ -194,6 +203,9 @@ def tune(
         histories) is written atomically every ``save_every`` steps and at the end. Called again
         with the same arguments (and optimiser), ``tune`` resumes from it, after checking that it
         holds the same run; ``steps`` may be raised to continue a finished one.
+      devices: how many of this process's devices to shard the (start, scenario) rows across
+        (see :func:`jaximp.use_cpu_cores`); default all of them once there are at least 64 rows
+        per device, else one (below that, sharding a gradient was measured slower).
 
     Returns:
       a :class:`TuneResult`.
@@ -240,24 +252,46 @@ def tune(
     theta = jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack(a), q0.dtype), *[param.init(g) for g in start_gains])
     opt_state = jax.vmap(optimizer.init)(theta)
 
-    def loss_fn(th):
-        gains = param.gains(th, F_d)
+    # One row per (start, scenario), padded to a multiple of the device count with copies of row
+    # 0 at weight 0; a start's loss and gradient are the weighted sums of its rows'.
+    n_rows = starts * len(scenarios)
+    n_dev = _devices.count(devices)
+    if devices is None and n_rows < _MIN_ROWS_PER_DEVICE * n_dev:
+        n_dev = 1
+    row = np.arange(-(-n_rows // n_dev) * n_dev)
+    weight = jnp.asarray(np.where(row < n_rows, 1.0 / len(scenarios), 0.0), q0.dtype)
+    row = np.where(row < n_rows, row, 0)
+    row_start, row_scenario = row // len(scenarios), row % len(scenarios)
+    row_inputs = jax.tree_util.tree_map(lambda a: a[row_scenario], (refs, q0, dq0, f_ext, model))
 
-        def one(ref, q, dq, f, params):
-            r = rollout.rollout(with_model_params(engine, params), config, ref, gains, q, dq, f, checkpoint=checkpoint, truncation=truncation)
+    def one_row(th, inputs, w):
+        ref, q, dq, f, params = inputs
+
+        def loss(th):
+            r = rollout.rollout(with_model_params(engine, params), config, ref, param.gains(th, F_d), q, dq, f,
+                                checkpoint=checkpoint, truncation=truncation)
             return objective(r, F_d)
 
-        return jnp.mean(jax.vmap(one)(refs, q0, dq0, f_ext, model))
+        value, grads = jax.value_and_grad(loss)(th)
+        return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
 
-    def update(th, state):
-        loss, grads = jax.value_and_grad(loss_fn)(th)
-        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))
-        grads = jax.tree_util.tree_map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
-        norm = optim.global_norm(grads)
-        updates, state = optimizer.update(grads, state, th)
-        return optim.apply_updates(th, updates), state, loss, norm, finite
+    rows = _devices.shard_batch(jax.vmap(one_row), n_dev, (0, 0, 0))
 
-    step_fn = _compile.jit(jax.vmap(update))
+    def update(th, state, inputs):
+        values, grads = rows(jax.tree_util.tree_map(lambda a: a[row_start], th), inputs, weight)
+        per_start = lambda a: jax.ops.segment_sum(a, row_start, starts)  # noqa: E731
+        loss, grads = per_start(values), jax.tree_util.tree_map(per_start, grads)
+
+        def apply(th, state, grads):
+            finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))
+            grads = jax.tree_util.tree_map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
+            updates, state = optimizer.update(grads, state, th)
+            return optim.apply_updates(th, updates), state, optim.global_norm(grads), finite
+
+        th, state, norm, finite = jax.vmap(apply)(th, state, grads)
+        return th, state, loss, norm, finite
+
+    step_fn = _compile.jit(update)
     diag = lambda a: np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
 
     report = progress if callable(progress) else (lambda step, total, best: None)
@@ -285,7 +319,7 @@ def tune(
             break
         current = theta
         gains_now = jax.vmap(lambda th: param.gains(th, F_d))(current)
-        theta, opt_state, loss, norm, finite = step_fn(theta, opt_state)
+        theta, opt_state, loss, norm, finite = step_fn(theta, opt_state, row_inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
         nonfinite += int((~finite).sum())
         # The loss returned belongs to the parameters before this update.

@@ -1,5 +1,6 @@
 """Gradients through the rollout against finite differences (float64), parameterisations, and tune."""
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -203,3 +204,39 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
         alone.append(float(objective(r, gains.F_d)))
     assert alone[0] != pytest.approx(alone[1], rel=1e-3)
     np.testing.assert_allclose(result.loss_history[0], np.mean(alone), rtol=1e-4)
+
+
+def test_tune_shards_starts_and_scenarios_across_devices():
+    """In a process with two devices: three starts x two scenarios (six rows, three per device)
+    give each start the history it gets alone on one device, and three starts x one scenario
+    (padded to four rows) the history of the one-device run."""
+    script = textwrap.dedent(
+        """
+        import jax
+        jax.config.update("jax_num_cpu_devices", 2)
+        import json
+        import numpy as np
+        import jaximp
+        from test_tune import Q0, planar_reference
+        from jaximp.scenario import Scenario
+        planar = jaximp.load_arm("planar2")
+        ref = planar_reference(planar, 0.05)
+        gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
+        scenarios = [Scenario(planar, ref, gains, q0=Q0), Scenario(planar, ref, gains, q0=Q0 + 0.02)]
+        starts = jaximp.Gains(K=np.array([[50.0] * 6, [20.0] * 6, [80.0] * 6]), B=np.array([[5.0] * 6, [2.0] * 6, [9.0] * 6]))
+        last = jaximp.Gains(K=starts.K[2], B=starts.B[2])
+        runs = dict(
+            sharded=jaximp.tune(scenarios, starts, steps=4, devices=2).loss_history_all[:, 2],
+            alone=jaximp.tune(scenarios, last, steps=4, devices=1).loss_history,
+            padded=jaximp.tune(scenarios[:1], starts, steps=4, devices=2).loss_history_all,
+            one_device=jaximp.tune(scenarios[:1], starts, steps=4, devices=1).loss_history_all,
+        )
+        print("RESULT", json.dumps({k: np.asarray(v).tolist() for k, v in runs.items()}))
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600, cwd=Path(__file__).parent)
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = {k: np.array(v) for k, v in json.loads(out.stdout.split("RESULT", 1)[1]).items()}
+    np.testing.assert_allclose(runs["sharded"], runs["alone"], rtol=1e-5)
+    np.testing.assert_allclose(runs["padded"], runs["one_device"], rtol=1e-5)
+    assert runs["padded"].shape == (4, 3) and runs["alone"][-1] < runs["alone"][0]
