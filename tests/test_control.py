@@ -137,3 +137,76 @@ def test_gains_bad_input(kwargs, message):
 def test_law_config_bad_input(kwargs, message):
     with pytest.raises(JaximpError, match=message):
         control.LawConfig(**kwargs)
+
+
+SEVEN_DOF = """
+<mujoco model="seven">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="l1" pos="0 0 0.15">
+      <joint name="j1" axis="0 0 1" range="-2.9 2.9"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.05" mass="4"/>
+      <body name="l2" pos="0 0 0.2">
+        <joint name="j2" axis="0 1 0" range="-2 2"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.05" mass="4"/>
+        <body name="l3" pos="0 0 0.2">
+          <joint name="j3" axis="0 0 1" range="-2.9 2.9"/>
+          <geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.04" mass="3"/>
+          <body name="l4" pos="0 0 0.2">
+            <joint name="j4" axis="0 -1 0" range="-2 2"/>
+            <geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.04" mass="3"/>
+            <body name="l5" pos="0 0 0.2">
+              <joint name="j5" axis="0 0 1" range="-2.9 2.9"/>
+              <geom type="capsule" fromto="0 0 0 0 0 0.15" size="0.03" mass="2"/>
+              <body name="l6" pos="0 0 0.15">
+                <joint name="j6" axis="0 1 0" range="-2 2"/>
+                <geom type="capsule" fromto="0 0 0 0 0 0.08" size="0.03" mass="1"/>
+                <body name="l7" pos="0 0 0.08">
+                  <joint name="j7" axis="0 0 1" range="-3 3"/>
+                  <geom type="cylinder" fromto="0 0 0 0 0 0.04" size="0.03" mass="0.5"/>
+                  <site name="ee" pos="0 0 0.06"/>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("law", ["jt", "full"])
+def test_null_space_posture_torque_makes_no_task_acceleration(tmp_path, x64, law):
+    """A 7-joint arm: changing the posture target changes the torque only in the dynamically
+    consistent null space (``J M^-1 dtau = 0``, M from C MuJoCo), on both engines, staged."""
+    path = tmp_path / "seven.xml"
+    path.write_text(SEVEN_DOF)
+    arm = jaximp.load_arm(path, torque_limits=[100.0] * 7)
+    config = control.LawConfig(law=law, null_stiffness=20.0, null_damping=3.0)
+    gains = control.Gains(K=[300.0] * 3 + [30.0] * 3, B=[30.0] * 3 + [3.0] * 3)
+    rng = np.random.default_rng(11)
+    q, dq = rng.uniform(-0.8, 0.8, 7), rng.normal(0, 0.5, 7)
+    ref = (np.array([0.1, 0.1, 0.9]), np.eye(3), np.zeros(6), np.zeros(6))
+
+    def jax_law(engine, q, dq, rest, token):
+        obs, _ = engine.observe(engine.init(q, dq), control.needs(config, 7), token)
+        return control.torque(obs, ref, gains, config, rest, token)
+
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    M = np.zeros((7, 7))
+    mujoco.mj_fullM(m, d, M)
+    J = np.zeros((6, 7))
+    mujoco.mj_jacSite(m, d, J[:3], J[3:], arm.ee_site_id)
+    for name in ("mjx", "chain"):
+        engine = make_engine(arm, 1e-3, None, name)
+        law_fn = jaximp.jit(jax_law, static_argnums=0)
+        taus = [np.asarray(law_fn(engine, jnp.asarray(q), jnp.asarray(dq), jnp.asarray(rest), jnp.asarray(True)))
+                for rest in (np.zeros(7), rng.uniform(-1, 1, 7))]
+        dtau = taus[1] - taus[0]
+        assert np.linalg.norm(dtau) > 1.0, name
+        np.testing.assert_allclose(J @ np.linalg.solve(M, dtau), 0.0, atol=1e-5 * np.linalg.norm(np.linalg.solve(M, dtau)), err_msg=name)
