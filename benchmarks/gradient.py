@@ -2,7 +2,7 @@
 reverse mode with and without checkpointing, measured in one process; then the JAX idioms a user
 writes with ``simulate`` inside (time to the first result, mostly compilation, and a second call).
 
-  python -m benchmarks.gradient [--T 5000] [--B 1 64] [--idiom-T 300]
+  python -m benchmarks.gradient [--T 5000] [--B 1 64] [--idiom-T 300] [--precisions f32 f64]
 
 Prints tables and writes benchmarks/results/gradient.json. Memory is XLA's own accounting of the
 compiled program (temporary buffers), read with ``compiled.memory_analysis()``.
@@ -18,7 +18,7 @@ import numpy as np
 
 import jaximp
 from jaximp import compile as _compile
-from jaximp import metrics, rollout, scenario
+from jaximp import metrics, rollout, scenario, staging
 from jaximp.engine import make_engine
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 
@@ -39,8 +39,13 @@ def main():
     parser.add_argument("--B", type=int, nargs="+", default=[1, 64], help="settings vmapped in one call (one table each)")
     parser.add_argument("--engine", choices=["auto", "mjx", "chain"], default="auto")
     parser.add_argument("--idiom-T", type=int, default=300, help="steps of the run in the idiom rows")
+    parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
     args = parser.parse_args()
-    results = [measure(args.T, B, args.engine) for B in args.B]
+    results = []
+    for precision in args.precisions:
+        jax.config.update("jax_enable_x64", precision == "f64")
+        results += [dict(measure(args.T, B, args.engine), precision=precision) for B in args.B]
+    jax.config.update("jax_enable_x64", False)
     rows = idioms(args.idiom_T)
     out = Path(__file__).parent / "results"
     out.mkdir(exist_ok=True)
@@ -102,18 +107,22 @@ def measure(T, B, engine_name):
     lowered = jax.jit(forward, compiler_options=_compile.CPU_COMPILER_OPTIONS).lower(gains)
     fwd_mem = lowered.compile().memory_analysis().temp_size_in_bytes
     rows["forward"] = {"time_s": timed(fwd, gains), "temp_bytes": int(fwd_mem), "compile_s": time.perf_counter() - t0}
-    for ckpt in (False, True):
+    # Derivatives staged (the form plain jax.jit gets, and tune's from 48 rows per device) and
+    # not (jaximp.jit's default): the before and after of choosing by batch size.
+    for ckpt, stage in ((False, False), (True, True), (True, False)):
         grad = jax.vmap(jax.grad(lambda g: loss(g, ckpt)))
         t0 = time.perf_counter()
-        compiled = jax.jit(grad, compiler_options=_compile.CPU_COMPILER_OPTIONS).lower(gains).compile()
+        with staging.staged_derivatives(stage):
+            compiled = jax.jit(grad, compiler_options=_compile.CPU_COMPILER_OPTIONS).lower(gains).compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis().temp_size_in_bytes
-        rows[f"gradient{'_checkpoint' if ckpt else ''}"] = {"time_s": timed(compiled, gains), "temp_bytes": int(mem), "compile_s": compile_s}
+        name = f"gradient{'_checkpoint' if ckpt else ''}{'_staged' if stage else ''}"
+        rows[name] = {"time_s": timed(compiled, gains), "temp_bytes": int(mem), "compile_s": compile_s}
     f = rows["forward"]
-    print(f"T = {T}, B = {B}, float32, engine {type(engine).__name__}, {jax.devices()[0].platform}")
-    print(f"{'program':<22}{'time (s)':>10}{'x forward':>11}{'temp MB':>10}{'x forward':>11}{'compile (s)':>13}")
+    print(f"T = {T}, B = {B}, {'float64' if jax.config.jax_enable_x64 else 'float32'}, engine {type(engine).__name__}, {jax.devices()[0].platform}")
+    print(f"{'program':<30}{'time (s)':>10}{'x forward':>11}{'temp MB':>10}{'x forward':>11}{'compile (s)':>13}")
     for name, r in rows.items():
-        print(f"{name:<22}{r['time_s']:>10.3f}{r['time_s'] / f['time_s']:>11.2f}{r['temp_bytes'] / 1e6:>10.1f}"
+        print(f"{name:<30}{r['time_s']:>10.3f}{r['time_s'] / f['time_s']:>11.2f}{r['temp_bytes'] / 1e6:>10.1f}"
               f"{r['temp_bytes'] / max(f['temp_bytes'], 1):>11.2f}{r['compile_s']:>13.1f}", flush=True)
     return {"B": B, "rows": rows}
 

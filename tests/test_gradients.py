@@ -50,6 +50,8 @@ def test_every_idiom_gives_the_finite_difference_gradient(problem):
         "grad": jax.grad(loss)(s),
         "value_and_grad": jax.value_and_grad(loss)(s)[1],
         "jit(grad)": jax.jit(jax.grad(loss))(s),
+        "jaximp.jit(grad)": jaximp.jit(jax.grad(loss))(s),
+        "jaximp.jit(vmap(grad))": jaximp.jit(jax.vmap(jax.grad(loss)))(jnp.stack([s, s]))[1],
         "vmap(grad)": jax.vmap(jax.grad(loss))(jnp.stack([s, s]))[1],
         "jacfwd": jax.jacfwd(loss)(s),
         "jvp": jnp.array([jax.jvp(loss, (s,), (e,))[1] for e in jnp.eye(2)]),
@@ -109,9 +111,9 @@ def test_traced_reference_asks_for_dt_and_q0(planar):
 def test_full_law_gradient_on_the_puma_with_damped_least_squares(x64):
     """The operational-space law's staged pieces (smallest singular value by inverse iteration,
     task-space Cholesky solve, M^-1 J^T) differentiate correctly: a threshold above every singular
-    value keeps the damping active, so its derivative is in the gradient. ``vmap`` of
-    ``value_and_grad`` over two references gives each one's own loss (the staged conditionals
-    under a batched reference)."""
+    value keeps the damping active, so its derivative is in the gradient. Under ``jax.jit`` the
+    derivatives are staged; under ``jaximp.jit`` not, and ``vmap`` of ``value_and_grad`` over two
+    references there gives each one's own loss (the staged forward under a batched reference)."""
     arm = scenario.default_arm()
     ref = jaximp.quintic(scenario.START, scenario.END, 0.015, 1e-3)
     q0 = jnp.asarray(jaximp.solve_ik(arm, scenario.START))
@@ -127,6 +129,24 @@ def test_full_law_gradient_on_the_puma_with_damped_least_squares(x64):
     fd = np.array([(float(f(s + 1e-6 * e, position)) - float(f(s - 1e-6 * e, position))) / 2e-6 for e in np.eye(2)])
     np.testing.assert_allclose(np.asarray(jax.jit(jax.grad(loss))(s, position)), fd, rtol=1e-4)
     positions = jnp.stack([position, position + jnp.array([0.0, 0.0, 0.01])])
-    values, grads = jax.jit(jax.vmap(jax.value_and_grad(loss), in_axes=(None, 0)))(s, positions)
+    values, grads = jaximp.jit(jax.vmap(jax.value_and_grad(loss), in_axes=(None, 0)))(s, positions)
     np.testing.assert_allclose(np.asarray(values), [float(f(s, p)) for p in positions], rtol=1e-10)
     assert np.all(np.isfinite(np.asarray(grads))) and float(jnp.abs(grads[1] - grads[0]).max()) > 0
+
+
+def test_derivative_staging_follows_the_compiler_options():
+    """Plain ``jax.jit`` stages derivatives (XLA's default fusion would otherwise duplicate them);
+    under ``jaximp.jit`` they are plain unless a block asks (as ``tune`` does for large batches)."""
+    from jaximp import staging
+
+    seen = []
+
+    def probe(x):
+        seen.append(staging.derivatives_staged())
+        return x
+
+    jax.jit(probe)(1.0)
+    jaximp.jit(probe)(2.0)
+    with staging.staged_derivatives(True):
+        jaximp.jit(probe)(3.0)
+    assert seen == [True, False, True]
