@@ -18,7 +18,7 @@ import numpy as np
 
 import jaximp
 from jaximp import compile as _compile
-from jaximp import metrics, rollout, scenario, staging
+from jaximp import metrics, rollout, scenario
 from jaximp.engine import make_engine
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 
@@ -112,7 +112,7 @@ def measure(T, B, engine_name):
     for ckpt, stage in ((False, False), (True, True), (True, False)):
         grad = jax.vmap(jax.grad(lambda g: loss(g, ckpt)))
         t0 = time.perf_counter()
-        with staging.staged_derivatives(stage):
+        with _compile.staged_derivatives(stage):
             compiled = jax.jit(grad, compiler_options=_compile.CPU_COMPILER_OPTIONS).lower(gains).compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis().temp_size_in_bytes

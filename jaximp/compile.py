@@ -10,6 +10,8 @@ inside someone else's trace (``jax.grad``, ``jax.vmap``, ``jax.jit``), becomes a
 ``jax.jit`` of that trace: a differentiated or vmapped call is then still compiled once and
 cached, but with XLA's default options. The serial-chain engine is staged so that it does not
 need the options (:mod:`jaximp.staging`); MJX does, and :func:`inside` lets ``simulate`` say so.
+Under the options derivatives are left unstaged (:func:`derivatives_staged`), faster for small
+batches.
 """
 
 from __future__ import annotations
@@ -33,6 +35,26 @@ def inside() -> bool:
     return getattr(_state, "depth", 0) > 0
 
 
+def derivatives_staged() -> bool:
+    """Whether :func:`jaximp.staging.staged` stages derivatives now: inside
+    :func:`staged_derivatives`, what that says; otherwise only outside :func:`jit`. Under its
+    compiler options the plain derivative is safe, and for small batches much faster (the PUMA's checkpointed gradient at
+    B = 1: 3x a forward run against 12x staged; the staged one wins from about 48 settings)."""
+    chosen = getattr(_state, "staged", None)
+    return (not inside()) if chosen is None else chosen
+
+
+@contextlib.contextmanager
+def staged_derivatives(on: bool):
+    """Stage (``True``) or not (``False``) the derivatives of pieces traced in this block."""
+    before = getattr(_state, "staged", None)
+    _state.staged = bool(on)
+    try:
+        yield
+    finally:
+        _state.staged = before
+
+
 @contextlib.contextmanager
 def _tracing():
     _state.depth = getattr(_state, "depth", 0) + 1
@@ -50,7 +72,10 @@ def jit(fn=None, **kwargs):
     """
     if fn is None:
         return functools.partial(jit, **kwargs)
-    nested = jax.jit(fn, **kwargs)
+    # Inside a foreign trace: one nested jit per derivative-staging choice (see
+    # derivatives_staged), since JAX caches a nested jit's trace by its function
+    # and would hand the plain derivative made for jaximp's options to a default compile.
+    nested = {flag: jax.jit(functools.wraps(fn)(lambda *a, **k: fn(*a, **k)), **kwargs) for flag in (False, True)}
     kwargs.setdefault("compiler_options", _compiler_options())
 
     @functools.wraps(fn)
@@ -64,7 +89,7 @@ def jit(fn=None, **kwargs):
     def call(*args, **kw):
         leaves = jax.tree_util.tree_leaves((args, kw))
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
-            return nested(*args, **kw)
+            return nested[derivatives_staged()](*args, **kw)
         return compiled(*args, **kw)
 
     call.lower = compiled.lower

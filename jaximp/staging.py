@@ -8,13 +8,10 @@ puts a piece behind ``lax.cond(token, ...)``, and so does its derivative: the JV
 conditional, whose transpose (reverse mode) is a conditional again. The whole program, gradient
 included, is then safe under plain ``jax.jit``/``jax.grad`` without jaximp's compiler options.
 Under those options (:func:`jaximp.jit`) the derivative is left unstaged unless asked for
-(:func:`derivatives_staged`): conditionals cost a fixed time each, which dominates small batches.
+(:func:`jaximp.compile.derivatives_staged`): conditionals cost a fixed time each, which dominates small batches.
 """
 
 from __future__ import annotations
-
-import contextlib
-import threading
 
 import jax
 import jax.numpy as jnp
@@ -22,29 +19,6 @@ import numpy as np
 
 from jaximp import compile as _compile
 from jaximp.linalg import is_constant
-
-_policy = threading.local()
-
-
-def derivatives_staged() -> bool:
-    """Whether :func:`staged` stages derivatives now: inside :func:`staged_derivatives`, what it
-    says; otherwise only outside :func:`jaximp.jit`. Under jaximp's compiler options the plain
-    derivative is safe, and for small batches much faster (the PUMA's checkpointed gradient at
-    B = 1: 3x a forward run against 12x staged; the staged one wins from about 48 settings)."""
-    chosen = getattr(_policy, "staged", None)
-    return (not _compile.inside()) if chosen is None else chosen
-
-
-@contextlib.contextmanager
-def staged_derivatives(on: bool):
-    """Stage (``True``) or not (``False``) the derivatives of pieces traced in this block."""
-    before = getattr(_policy, "staged", None)
-    _policy.staged = bool(on)
-    try:
-        yield
-    finally:
-        _policy.staged = before
-
 
 def staged(fn, token, *args, primal: bool = True):
     """``fn(*args)``, computed behind ``lax.cond(token, ...)`` when a ``token`` is given.
@@ -58,7 +32,7 @@ def staged(fn, token, *args, primal: bool = True):
     """
     if token is None:
         return fn(*args)
-    stage_derivative = derivatives_staged()
+    stage_derivative = _compile.derivatives_staged()
     leaves, tree = jax.tree_util.tree_flatten(args)
     traced = [i for i, leaf in enumerate(leaves) if not is_constant(leaf)]
     out_info = {}

@@ -22,7 +22,7 @@ import numpy as np
 
 from jaximp import compile as _compile
 from jaximp import devices as _devices
-from jaximp import optim, rollout, staging
+from jaximp import optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import Gains
 from jaximp.errors import JaximpError
@@ -77,7 +77,7 @@ class TuneResult:
 # (thousands of small kernels) dominates below it, and two devices then ran 0.6x the speed of one
 # (benchmarks/tune_devices.py: 64 rows 0.62x, 128 rows 1.04x, 256 rows 1.31x, 1024 rows 1.50x).
 _MIN_ROWS_PER_DEVICE = 64
-# From about this many rows per device the staged derivative (jaximp.staging) is the faster one.
+# From about this many rows per device the staged derivative (jaximp.compile.derivatives_staged) is faster.
 _STAGED_FROM_ROWS = 48
 
 FORMAT = "jaximp-tune-state"
@@ -274,7 +274,7 @@ def tune(
                                 checkpoint=checkpoint, truncation=truncation)
             return objective(r, F_d)
 
-        with staging.staged_derivatives(len(row) // n_dev >= _STAGED_FROM_ROWS):
+        with _compile.staged_derivatives(len(row) // n_dev >= _STAGED_FROM_ROWS):
             value, grads = jax.value_and_grad(loss)(th)
         return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
 

@@ -74,7 +74,8 @@ def test_compiled_gradient_computes_the_chain_once_per_pass():
     """``jax.jit(jax.grad(loss))`` on the PUMA, compiled with XLA's default options (the fusion
     emitters that made it hang before the derivatives were staged): the joints' sines and cosines
     appear once in the forward pass and once where the backward pass recomputes the step, and
-    every body of the chain is a conditional in each pass."""
+    every body of the chain is a conditional in each pass. The same loss differentiated under
+    ``jaximp.jit`` first (plain derivatives) does not leak its trace into the default compile."""
     arm = scenario.default_arm()
     ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
     q0 = jaximp.solve_ik(arm, scenario.START)
@@ -83,7 +84,9 @@ def test_compiled_gradient_computes_the_chain_once_per_pass():
         r = jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=scenario.B_DEFAULT), q0=q0)
         return jnp.mean(jnp.sum(r.e[:, :3] ** 2, -1))
 
-    hlo = jax.jit(jax.grad(loss)).lower(jnp.asarray(scenario.K_DEFAULT, jnp.float32)).compile().as_text()
+    K = jnp.asarray(scenario.K_DEFAULT, jnp.float32)
+    jaximp.jit(jax.grad(loss)).lower(K)
+    hlo = jax.jit(jax.grad(loss)).lower(K).compile().as_text()
     assert len(re.findall(r" sine\(", hlo)) <= 2 and len(re.findall(r" cosine\(", hlo)) <= 2
     assert len(re.findall(r" conditional\(", hlo)) >= 3 * (arm.mj_model.nbody - 1)
 
@@ -137,16 +140,16 @@ def test_full_law_gradient_on_the_puma_with_damped_least_squares(x64):
 def test_derivative_staging_follows_the_compiler_options():
     """Plain ``jax.jit`` stages derivatives (XLA's default fusion would otherwise duplicate them);
     under ``jaximp.jit`` they are plain unless a block asks (as ``tune`` does for large batches)."""
-    from jaximp import staging
+    from jaximp import compile as _compile
 
     seen = []
 
     def probe(x):
-        seen.append(staging.derivatives_staged())
+        seen.append(_compile.derivatives_staged())
         return x
 
     jax.jit(probe)(1.0)
     jaximp.jit(probe)(2.0)
-    with staging.staged_derivatives(True):
+    with _compile.staged_derivatives(True):
         jaximp.jit(probe)(3.0)
     assert seen == [True, False, True]
