@@ -7,8 +7,9 @@ compile time grows exponentially instead). No fusion crosses a conditional, so :
 puts a piece behind ``lax.cond(token, ...)``, and so does its derivative: the JVP is a second
 conditional, whose transpose (reverse mode) is a conditional again. The whole program, gradient
 included, is then safe under plain ``jax.jit``/``jax.grad`` without jaximp's compiler options.
-Under those options (:func:`jaximp.jit`) the derivative is left unstaged unless asked for
-(:func:`jaximp.compile.derivatives_staged`): conditionals cost a fixed time each, which dominates small batches.
+Under those options (:func:`jaximp.jit`) the derivative is left plain unless asked for
+(:func:`jaximp.compile.derivatives_staged`): each conditional has a fixed cost, which dominates
+small batches.
 """
 
 from __future__ import annotations
@@ -20,15 +21,18 @@ import numpy as np
 from jaximp import compile as _compile
 from jaximp.linalg import is_constant
 
+
 def staged(fn, token, *args, primal: bool = True):
     """``fn(*args)``, computed behind ``lax.cond(token, ...)`` when a ``token`` is given.
 
     ``token`` is a traced boolean, True at run time and not batched (the rollout passes
     ``k >= 0`` of its step index); a batched one turns the cond into a select, still correct.
     ``token=None`` computes ``fn`` plainly. Python numbers among the arguments and results stay
-    outside the conditional, so constants keep folding across pieces. With ``primal=False`` only
-    the derivative is staged: for a piece whose plain forward code fuses well (the chain engine's
-    integration step), while its derivative is the part that XLA would duplicate.
+    outside the conditional, so constants keep folding across pieces. The derivative is staged
+    where :func:`jaximp.compile.derivatives_staged` says so (decided when ``staged`` is called).
+    With ``primal=False`` only the derivative is staged: for a piece whose plain forward code
+    fuses well (the chain engine's integration step), while its derivative is the part that XLA
+    would duplicate.
     """
     if token is None:
         return fn(*args)
