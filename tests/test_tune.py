@@ -148,6 +148,9 @@ def test_tune_bad_input(planar):
         tune([sc, walled], sc.gains)
     with pytest.raises(JaximpError, match="Scenario.payload must be a mass >= 0"):
         tune(Scenario(planar, ref, sc.gains, q0=Q0, payload=-1.0), sc.gains)
+    for devices in (0, 99, 1.5):
+        with pytest.raises(JaximpError, match="devices must be between 1 and 1, got"):
+            tune(sc, sc.gains, devices=devices)
 
 
 def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path):
