@@ -38,8 +38,9 @@ def inside() -> bool:
 def derivatives_staged() -> bool:
     """Whether :func:`jaximp.staging.staged` stages derivatives now: inside
     :func:`staged_derivatives`, what that says; otherwise only outside :func:`jit`. Under its
-    compiler options the plain derivative is safe, and for small batches much faster (the PUMA's checkpointed gradient at
-    B = 1: 3x a forward run against 12x staged; the staged one wins from about 48 settings)."""
+    compiler options the plain derivative is safe, and for small batches much faster (the PUMA's
+    checkpointed gradient at B = 1: 3x a forward run against 12x staged; the staged one wins from
+    about 48 settings)."""
     chosen = getattr(_state, "staged", None)
     return (not inside()) if chosen is None else chosen
 

@@ -260,7 +260,8 @@ def tune(
     n_dev = _devices.count(devices)
     if devices is None and n_rows < _MIN_ROWS_PER_DEVICE * n_dev:
         n_dev = 1
-    row = np.arange(-(-n_rows // n_dev) * n_dev)
+    rows_per_device = -(-n_rows // n_dev)
+    row = np.arange(rows_per_device * n_dev)
     weight = jnp.asarray(np.where(row < n_rows, 1.0 / len(scenarios), 0.0), q0.dtype)
     row = np.where(row < n_rows, row, 0)
     row_start, row_scenario = row // len(scenarios), row % len(scenarios)
@@ -274,7 +275,7 @@ def tune(
                                 checkpoint=checkpoint, truncation=truncation)
             return objective(r, F_d)
 
-        with _compile.staged_derivatives(len(row) // n_dev >= _STAGED_FROM_ROWS):
+        with _compile.staged_derivatives(rows_per_device >= _STAGED_FROM_ROWS):
             value, grads = jax.value_and_grad(loss)(th)
         return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
 
