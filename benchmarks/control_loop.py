@@ -2,12 +2,15 @@
 process started with two JAX CPU devices (as C MuJoCo gets two threads).
 
   python -m benchmarks.control_loop [--T 1000] [--B 1 64 1024 4096] [--precisions f32 f64] [--laws jt full]
+                                    [--scenes free wall]
 
 Rows: jaximp ``sweep`` (laws "jt" and "full", default scenario, one chunk per call, sharded over the devices)
 for each batch size and precision: run time of a compiled call, compile time (first call minus a
 compiled call), XLA's temporary memory for the program. Baselines: ``mujoco.rollout`` with 2
 threads (open loop, physics only, same model and steps) and a Python ``mj_step`` loop with the same
-law in NumPy. Writes benchmarks/results/control_loop.json.
+law in NumPy. Scene "wall": the wall scenario (pressing on a table along the move) on the fast
+path and on MJX, against ``mujoco.rollout`` of the same contact model (MuJoCo's default solver,
+gravity-holding torques plus a push into the table). Writes benchmarks/results/control_loop.json.
 """
 
 import argparse
@@ -25,18 +28,21 @@ from mujoco import rollout as mj_rollout  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 import jaximp  # noqa: E402
-from jaximp import rollout, sampling, scenario  # noqa: E402
+from jaximp import engines, sampling, scenario  # noqa: E402
 from jaximp.sweeping import _compiled_chunk, sweep  # noqa: E402
 
 
-def jaximp_row(arm, ref, q0, B, T, law):
+def jaximp_row(arm, ref, q0, B, T, law, wall=None, engine="auto"):
     """B = 1: one jitted rollout (``simulate``); larger B: a sharded ``sweep`` in one chunk."""
     gains = sampling.random(B, (50, 500), (5, 50), seed=0)
+    if wall is not None:  # press on the table with the wall scenario's force
+        gains = jaximp.Gains(K=gains.K, B=gains.B, F_d=np.tile([0, 0, -scenario.WALL_FORCE, 0, 0, 0], (B, 1)))
+    kw = dict(q0=q0, law=law, scene=wall, engine=engine)
     if B == 1:
-        one = jaximp.Gains(K=gains.K[0], B=gains.B[0])
-        run = lambda: jax.block_until_ready(jaximp.simulate(arm, ref, one, q0=q0, law=law).q)  # noqa: E731
+        one = jaximp.Gains(K=gains.K[0], B=gains.B[0], F_d=gains.F_d[0])
+        run = lambda: jax.block_until_ready(jaximp.simulate(arm, ref, one, **kw).q)  # noqa: E731
     else:
-        run = lambda: sweep(arm, ref, gains, q0=q0, law=law, chunk=B, metrics=("rms_position_error", "peak_torque"))  # noqa: E731
+        run = lambda: sweep(arm, ref, gains, chunk=B, metrics=("rms_position_error", "peak_torque"), **kw)  # noqa: E731
     t = time.perf_counter()
     run()
     first = time.perf_counter() - t
@@ -64,8 +70,16 @@ def temp_bytes(arm, ref, q0, B, law):
     return int(fn.lower(r, g, jnp.asarray(q), jnp.asarray(dq), jnp.asarray(f)).compile().memory_analysis().temp_size_in_bytes)
 
 
-def c_rollout_row(arm, q0, B, T):
-    m = rollout.sim_model(arm, 1e-3, has_contact=False)
+def c_rollout_row(arm, q0, B, T, wall=None):
+    """Open loop, gravity-holding torques; with a wall, its contact model (MuJoCo's default solver)
+    and a push of the wall scenario's force into it."""
+    if wall is None:
+        m = engines.sim_model(arm, 1e-3, has_contact=False)
+    else:
+        arm = jaximp.scene.contact_arm(arm, wall)
+        m = engines.sim_model(arm, 1e-3, has_contact=True)
+        defaults = mujoco.MjModel.from_xml_string("<mujoco/>").opt
+        m.opt.iterations, m.opt.ls_iterations = defaults.iterations, defaults.ls_iterations
     d = mujoco.MjData(m)
     d.qpos[:] = q0
     mujoco.mj_forward(m, d)
@@ -73,7 +87,12 @@ def c_rollout_row(arm, q0, B, T):
     state = np.zeros(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, state, spec)
     states = np.tile(state, (B, 1))
-    control = np.tile(d.qfrc_bias.copy(), (B, T, 1))  # gravity-holding torques, open loop
+    tau = d.qfrc_bias.copy()
+    if wall is not None:
+        J = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, J, None, arm.ee_site_id)
+        tau -= J.T @ (scenario.WALL_FORCE * np.asarray(wall.normal))
+    control = np.tile(arm.dof_to_ctrl() @ tau, (B, T, 1))
     datas = [mujoco.MjData(m) for _ in range(2)]
     with mj_rollout.Rollout(nthread=2) as r:
         r.rollout(m, datas, states, control)
@@ -87,7 +106,7 @@ def c_rollout_row(arm, q0, B, T):
 
 def python_loop_row(arm, ref, q0, T):
     """The same J^T impedance law in NumPy around mj_step, one rollout."""
-    m = rollout.sim_model(arm, 1e-3, has_contact=False)
+    m = engines.sim_model(arm, 1e-3, has_contact=False)
     d = mujoco.MjData(m)
     d.qpos[:] = q0
     K, Bd = np.array(scenario.K_DEFAULT), np.array(scenario.B_DEFAULT)
@@ -112,6 +131,7 @@ def main():
     parser.add_argument("--B", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
     parser.add_argument("--laws", nargs="+", default=["jt", "full"])
+    parser.add_argument("--scenes", nargs="+", default=["free", "wall"])
     args = parser.parse_args()
     arm = scenario.default_arm()
     ref = jaximp.quintic(scenario.START, scenario.END, (args.T - 1) * 1e-3, 1e-3)
@@ -119,32 +139,55 @@ def main():
     T = len(ref)
 
     rows = []
-    for law in args.laws:
+    if "free" in args.scenes:
+        for law in args.laws:
+            for precision in args.precisions:
+                jax.config.update("jax_enable_x64", precision == "f64")
+                for B in args.B:
+                    row = jaximp_row(arm, ref, q0, B, T, law)
+                    row.update(law=law, precision=precision, scene="free", engine="chain",
+                               temp_MB=temp_bytes(arm, ref, q0, B, law) / 1e6)
+                    rows.append(row)
+                    print(f"jaximp {law} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s  temp {row['temp_MB']:.1f} MB", flush=True)
+    wall_sc = scenario.wall(arm, duration=(args.T - 1) * 1e-3, settle=0.0)
+    wall_q0 = jaximp.solve_ik(arm, np.asarray(wall_sc.reference.position[0]), np.asarray(wall_sc.reference.rotation[0]))
+    if "wall" in args.scenes:
         for precision in args.precisions:
             jax.config.update("jax_enable_x64", precision == "f64")
-            for B in args.B:
-                row = jaximp_row(arm, ref, q0, B, T, law)
-                row.update(law=law, precision=precision, temp_MB=temp_bytes(arm, ref, q0, B, law) / 1e6)
-                rows.append(row)
-                print(f"jaximp {law} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s  temp {row['temp_MB']:.1f} MB", flush=True)
+            for engine in ("chain", "mjx"):
+                for B in args.B:
+                    if engine == "mjx" and B > 1024:
+                        continue  # minutes per call; the ratio is clear at 1024
+                    row = jaximp_row(arm, wall_sc.reference, wall_q0, B, T, "jt", wall=wall_sc.wall, engine=engine)
+                    row.update(law="jt", precision=precision, scene="wall", engine=engine)
+                    rows.append(row)
+                    print(f"jaximp wall {engine} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
     jax.config.update("jax_enable_x64", False)
-    baselines = [c_rollout_row(arm, q0, B, T) for B in sorted({b for b in args.B if b >= 64} | {1024, 4096})]
+    batch_sizes = sorted({b for b in args.B if b >= 64} | {1024, 4096})
+    baselines = [dict(c_rollout_row(arm, q0, B, T), scene="free") for B in batch_sizes]
+    if "wall" in args.scenes:
+        baselines += [dict(c_rollout_row(arm, wall_q0, B, T, wall_sc.wall), scene="wall") for B in batch_sizes]
     loop = python_loop_row(arm, ref, q0, T)
 
     print(f"\nT = {T} steps, {len(jax.devices())} JAX CPU devices, C MuJoCo {mujoco.__version__} rollout with 2 threads")
-    print(f"{'engine':<34}{'B':>6}{'steps/s':>14}{'vs mujoco.rollout':>20}")
-    c_by_B = {r["B"]: r["steps_per_s"] for r in baselines}
+    print(f"{'engine':<40}{'B':>6}{'steps/s':>14}{'vs mujoco.rollout':>20}")
+    c_by = {(r["scene"], r["B"]): r["steps_per_s"] for r in baselines}
     for r in rows:
-        ratio = r["steps_per_s"] / c_by_B[r["B"]] if r["B"] in c_by_B else float("nan")
-        print(f"{'jaximp ' + r['law'] + ' + physics ' + r['precision']:<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{ratio:>20.2f}")
+        ratio = r["steps_per_s"] / c_by.get((r["scene"], r["B"]), float("nan"))
+        name = f"jaximp {r['law']} + physics {r['precision']}" + ("" if r["scene"] == "free" else f" wall {r['engine']}")
+        print(f"{name:<40}{r['B']:>6}{r['steps_per_s']:>14,.0f}{ratio:>20.2f}")
     for r in baselines:
-        print(f"{'mujoco.rollout physics only':<34}{r['B']:>6}{r['steps_per_s']:>14,.0f}{1.0:>20.2f}")
-    print(f"{'python mj_step loop + law':<34}{1:>6}{loop['steps_per_s']:>14,.0f}")
-    jt = {(r["precision"], r["B"]): r["steps_per_s"] for r in rows if r["law"] == "jt"}
-    for r in rows:
+        print(f"{'mujoco.rollout physics only ' + r['scene']:<40}{r['B']:>6}{r['steps_per_s']:>14,.0f}{1.0:>20.2f}")
+    print(f"{'python mj_step loop + law':<40}{1:>6}{loop['steps_per_s']:>14,.0f}")
+    free = [r for r in rows if r["scene"] == "free"]
+    jt = {(r["precision"], r["B"]): r["steps_per_s"] for r in free if r["law"] == "jt"}
+    for r in free:
         if r["law"] == "full" and (r["precision"], r["B"]) in jt:
             print(f"full / jt, {r['precision']} B={r['B']}: {r['steps_per_s'] / jt[(r['precision'], r['B'])]:.2f}")
-    b1 = [r for r in rows if r["B"] == 1 and r["precision"] == "f32" and r["law"] == "jt"]
+    for r in rows:
+        if r["scene"] == "wall" and (r["precision"], r["B"]) in jt:
+            print(f"wall {r['engine']} / free jt, {r['precision']} B={r['B']}: {r['steps_per_s'] / jt[(r['precision'], r['B'])]:.2f}")
+    b1 = [r for r in free if r["B"] == 1 and r["precision"] == "f32" and r["law"] == "jt"]
     if b1:
         print(f"\njaximp B=1 f32 / python loop: {b1[0]['steps_per_s'] / loop['steps_per_s']:.2f}x")
     out = Path(__file__).parent / "results"

@@ -19,7 +19,7 @@ import numpy as np
 import jaximp
 from jaximp import compile as _compile
 from jaximp import metrics, rollout, scenario
-from jaximp.engine import make_engine
+from jaximp.engines import make_engine
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 
 

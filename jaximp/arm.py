@@ -116,7 +116,7 @@ def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.0
 @functools.lru_cache(maxsize=8)
 def payload_template(arm: Arm) -> Arm:
     """``with_payload(arm, 1.0)``, shared: runs that set the payload's mass per setting or per
-    scenario (:meth:`jaximp.engine.MjxEngine.with_payload_mass`) compile once for it."""
+    scenario (:meth:`jaximp.engines.mjx.MjxEngine.with_payload_mass`) compile once for it."""
     return with_payload(arm, 1.0)
 
 

@@ -17,7 +17,7 @@ from jaximp.errors import JaximpError
 
 SIMULATE_KEYS = {
     "arm", "law", "gains", "scene", "f_ext", "f_ext_wrench", "f_ext_t0", "f_ext_t1", "duration", "dt",
-    "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature",
+    "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature", "substeps",
 }
 
 
@@ -109,7 +109,8 @@ def _simulate(args) -> int:
     out = Path(args.out)
     print(f"jaximp simulate: {arm.name}, law {args.law}, {len(reference)} steps of {args.dt * 1e3:g} ms, scene {args.scene}")
     start = time.perf_counter()
-    result = simulate(arm, reference, gains, law=args.law, f_ext=f_ext, scene=sc.wall, actuator=act, dt=args.dt)
+    result = simulate(arm, reference, gains, law=args.law, f_ext=f_ext, scene=sc.wall, actuator=act, dt=args.dt,
+                      substeps=args.substeps)
     result = jax.block_until_ready(result).numpy()
     elapsed = time.perf_counter() - start
     out.mkdir(parents=True, exist_ok=True)
@@ -154,7 +155,7 @@ def _tune(args) -> int:
     elif args.resume and not state.exists():
         raise JaximpError(f"--resume: no saved run at {state}")
     result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law, param=box,
-                  patience=args.patience, progress=True, save_to=state)
+                  patience=args.patience, progress=True, save_to=state, substeps=args.substeps)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
@@ -206,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--start", type=_floats6, help="start pose x y z roll pitch yaw (m, rad)")
     sim.add_argument("--end", type=_floats6, help="end pose x y z roll pitch yaw (m, rad)")
     sim.add_argument("--duration", type=float, default=5.0, help="s (default 5)")
-    sim.add_argument("--dt", type=float, default=1e-3, help="control and integration step, s (default 0.001)")
+    sim.add_argument("--dt", type=float, default=1e-3, help="control period, s (default 0.001)")
+    sim.add_argument("--substeps", type=int, default=1, help="physics steps per control period (default 1)")
     sim.add_argument("--saturation", choices=["clip", "smooth", "none"], default="clip")
     sim.add_argument("--dead-zone", type=float, default=0.0, help="N m")
     sim.add_argument("--delay", type=int, default=0, help="transport delay in control periods")
@@ -227,7 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="continue an interrupted run from OUT/tune_state.npz (saved every 10 steps)")
     tun.add_argument("--orientation-weight", type=float, default=0.0, help="weight of the RMS orientation error (per deg)")
     tun.add_argument("--duration", type=float, default=5.0, help="move duration, s")
-    tun.add_argument("--dt", type=float, default=1e-3)
+    tun.add_argument("--dt", type=float, default=1e-3, help="control period, s (default 0.001)")
+    tun.add_argument("--substeps", type=int, default=1, help="physics steps per control period (default 1)")
     tun.add_argument("--x64", action="store_true")
     tun.add_argument("--out", default="jaximp-tune", help="output folder (default ./jaximp-tune)")
     tun.set_defaults(func=_tune)

@@ -23,6 +23,7 @@ import numpy as np
 from jaximp import kinematics, linalg, pytree
 from jaximp.staging import stager
 from jaximp.errors import JaximpError
+from jaximp.observation import Needs
 
 LAWS = ("jt", "full")
 COMPENSATIONS = ("bias", "gravity")
@@ -206,9 +207,7 @@ def smallest_singular_value_sq(J, stage=None):
 
 
 def needs(config: LawConfig, nv: int):
-    """Which optional quantities (:class:`jaximp.engine.Needs`) the law reads."""
-    from jaximp.engine import Needs
-
+    """Which optional quantities (:class:`jaximp.observation.Needs`) the law reads."""
     return Needs(minv_jt=config.law == "full" or nv > 6, jdot_dq=config.law == "full", gravity=config.compensation == "gravity")
 
 
@@ -216,7 +215,7 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
-      obs: :class:`jaximp.engine.Observation` of the state (with what :func:`needs` asks for).
+      obs: :class:`jaximp.observation.Observation` of the state (with what :func:`needs` asks for).
       ref: reference sample ``(p_d (3,), R_d (3, 3), v_d (6,), a_d (6,))``.
       rest: ``(nv,)`` null-space rest posture (used when nv > 6).
       token: see :func:`jaximp.staging.staged`; the small solves are staged with it (speed only:

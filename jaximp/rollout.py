@@ -1,12 +1,13 @@
 """The fixed-step closed loop as pure functions: ``step`` advances one control period, ``rollout``
 scans it over a reference. Nothing here is jitted; :mod:`jaximp.simulate` is the entry point.
 
-One period, at the engine's step (default 1 ms; see :mod:`jaximp.engine`):
+One control period (default 1 ms; see :mod:`jaximp.engines` for the physics):
   1. the engine observes the state (pose, Jacobian, bias forces, and what the law needs);
   2. the law gives the commanded torque (from a noisy observation when sensor noise is on);
   3. the actuator chain (delay, dead zone, saturation) gives the applied torque;
   4. the engine advances with that torque and the external wrench at the end effector
-     (contact solved by MJX in a scene), by semi-implicit Euler.
+     (and the wall's contact force, if there is one), by semi-implicit Euler: one physics step,
+     or ``substeps`` steps of ``dt / substeps`` under the same torque.
 A step whose new state is not finite or moves faster than ``max_speed`` marks the run diverged;
 from then on the state is frozen, so the arrays hold the last finite sample, never NaN.
 """
@@ -17,12 +18,10 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import mujoco
 
 from jaximp import actuator as act
 from jaximp import control, kinematics, scene
-from jaximp.engine import condition_number
-from jaximp.arm import Arm
+from jaximp.observation import Needs, condition_number
 from jaximp.result import Result
 
 
@@ -34,8 +33,10 @@ class SimConfig:
       law: :class:`jaximp.control.LawConfig`. actuator: :class:`jaximp.actuator.Actuator`.
       wall: a :class:`jaximp.scene.Wall` or None (no contact).
       max_speed: joint speed (rad/s or m/s) beyond which the run counts as diverged.
-      engine: ``"auto"`` (the serial-chain fast path when it covers the model and there is no
-        contact, else MJX), ``"mjx"`` or ``"chain"``.
+      engine: ``"auto"`` (the serial-chain fast path when it covers the model and the wall, if
+        any, is frictionless; else MJX), ``"mjx"`` or ``"chain"``.
+      substeps: physics steps per control period: the law runs once per period ``dt`` and its
+        torque is held over ``substeps`` steps of ``dt / substeps`` (the engine's step).
     """
 
     law: control.LawConfig = control.LawConfig()
@@ -43,26 +44,11 @@ class SimConfig:
     wall: scene.Wall | None = None
     max_speed: float = 100.0
     engine: str = "auto"
+    substeps: int = 1
 
-
-def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
-    """Copy of the arm's model set up for the loop: step ``dt``, Euler, no control clamping (the
-    actuator block saturates); without a scene no contact or joint-limit constraints, so MJX
-    skips collision and the solver; with one, a single Newton iteration per step."""
-    m = arm.mj_model.__copy__()
-    m.opt.timestep = dt
-    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    flags = mujoco.mjtDisableBit
-    m.opt.disableflags |= flags.mjDSBL_CLAMPCTRL
-    if not has_contact:
-        m.opt.disableflags |= flags.mjDSBL_CONTACT | flags.mjDSBL_LIMIT | flags.mjDSBL_EQUALITY
-    else:
-        # One Newton iteration (warm-started) solves a single soft contact, and MJX then skips its
-        # while_loop, which reverse mode cannot differentiate.
-        m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-        m.opt.iterations = 1
-        m.opt.ls_iterations = 8
-    return m
+    def physics_step(self, dt: float) -> float:
+        """The engine's step for control period ``dt``."""
+        return dt / self.substeps
 
 
 @jax.tree_util.register_dataclass
@@ -103,6 +89,14 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(config.actuator, carry.buffer, tau_cmd, limit)
     next_state, qacc, F_ext = engine.advance(work, obs, tau, f_ext, token)
+    if config.substeps > 1:
+        # The rest of the period under the same torque (zero-order hold); the sample keeps the
+        # period's first physics step (its acceleration and contact force).
+        def substep(state, _):
+            o, w = engine.observe(state, Needs(), token)
+            return engine.advance(w, o, tau, f_ext, token)[0], None
+
+        next_state, _ = jax.lax.scan(substep, next_state, None, length=config.substeps - 1)
 
     # Divergence: freeze at the last good state (keep the incoming state, not the new one).
     q_next, dq_next = engine.q(next_state), engine.dq(next_state)
@@ -137,7 +131,7 @@ def rollout(
     """Closed-loop run over all reference samples. Pure: jit/vmap/grad it as you like.
 
     Args:
-      engine: from :func:`jaximp.engine.make_engine` (MJX or the serial-chain fast path).
+      engine: from :func:`jaximp.engines.make_engine` (MJX or the serial-chain fast path).
       reference: tuple ``(time (T,), position (T, 3), rotation (T, 3, 3), velocity (T, 6),
         acceleration (T, 6))``.
       gains: unbatched :class:`jaximp.control.Gains`.

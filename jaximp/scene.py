@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -53,6 +52,11 @@ class Wall:
             raise JaximpError("Wall normal must be non-zero")
         if not (self.solref[0] > 0 and self.solref[1] > 0):
             raise JaximpError(f"Wall solref (timeconst, dampratio) must be positive, got {self.solref!r}")
+        solimp = np.asarray(self.solimp, float)
+        if solimp.shape != (5,) or not (0 < solimp[0] < 1 and 0 < solimp[1] < 1 and solimp[2] >= 0 and 0 <= solimp[3] <= 1
+                                         and solimp[4] >= 1):
+            raise JaximpError(f"Wall solimp (dmin, dmax, width, midpoint, power) needs 0 < dmin, dmax < 1, width >= 0, "
+                              f"0 <= midpoint <= 1 and power >= 1, got {self.solimp!r}")
         if not (self.friction >= 0 and self.radius > 0):
             raise JaximpError(f"Wall friction must be >= 0 and radius > 0, got {self.friction!r}, {self.radius!r}")
         object.__setattr__(self, "point", tuple(float(v) for v in point))
@@ -104,32 +108,3 @@ def contact_arm(arm: Arm, wall: Wall) -> Arm:
     )
     model = spec.compile()
     return dataclasses.replace(arm, mj_model=model, spec=spec, _mjx_cache={})
-
-
-def contact_wrench(arm: Arm, d, site_pos):
-    """Wrench ``(6,)`` that the contacts exert on the end effector, at the ee site, base axes.
-
-    Reads MJX's contact list and constraint forces (after the solver): the normal force and, with
-    friction, the pyramid's tangential forces, converted as MuJoCo's ``mj_contactForce`` does.
-    """
-    ee_geom = mujoco.mj_name2id(arm.mj_model, mujoco.mjtObj.mjOBJ_GEOM, EE_GEOM)
-    contact = d._impl.contact
-    efc_force = d._impl.efc_force
-    wrench = jnp.zeros(6, dtype=site_pos.dtype)
-    for i in range(contact.dim.shape[0]):  # static: the contact slots are fixed for a model
-        adr, dim = int(contact.efc_address[i]), int(contact.dim[i])
-        if adr < 0:
-            continue
-        f = efc_force[adr : adr + max(1, 2 * (dim - 1))]
-        if dim == 1:
-            local = jnp.stack([f[0], 0.0 * f[0], 0.0 * f[0]])
-        else:
-            mu = contact.friction[i, :2]
-            local = jnp.stack([f.sum(), mu[0] * (f[0] - f[1]), mu[1] * (f[2] - f[3])])
-        frame = contact.frame[i].reshape(3, 3)
-        force = frame.T @ local  # acts on geom2, along the normal from geom1 to geom2
-        sign = jnp.where(contact.geom[i, 1] == ee_geom, 1.0, jnp.where(contact.geom[i, 0] == ee_geom, -1.0, 0.0))
-        force = sign * force
-        # The solver's force is zero when the contact is inactive (dist > margin).
-        wrench = wrench + jnp.concatenate([force, jnp.cross(contact.pos[i] - site_pos, force)])
-    return wrench

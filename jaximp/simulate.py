@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import actuator as act
-from jaximp.engine import ENGINES, MjxEngine, make_engine
+from jaximp.engines import ENGINES, MjxEngine, make_engine
 from jaximp import compile as _compile
 from jaximp import control, rollout, scene
 from jaximp.arm import Arm
@@ -23,7 +23,7 @@ from jaximp.trajectory import Reference
 @functools.lru_cache(maxsize=64)
 def _compiled(arm: Arm, dt: float, config: rollout.SimConfig, x64: bool, checkpoint: bool):
     del x64  # cache key: the model's float precision
-    engine = make_engine(arm, dt, config.wall, config.engine)
+    engine = make_engine(arm, config.physics_step(dt), config.wall, config.engine)
 
     def run(reference, gains, q0, dq0, f_ext):
         return rollout.rollout(engine, config, reference, gains, q0, dq0, f_ext, checkpoint=checkpoint)
@@ -31,7 +31,9 @@ def _compiled(arm: Arm, dt: float, config: rollout.SimConfig, x64: bool, checkpo
     return _compile.jit(run)
 
 
-def make_config(*, law="jt", actuator=None, scene_=None, law_config=None, max_speed=100.0, engine="auto") -> rollout.SimConfig:
+def make_config(
+    *, law="jt", actuator=None, scene_=None, law_config=None, max_speed=100.0, engine="auto", substeps=1
+) -> rollout.SimConfig:
     """Build and validate a :class:`jaximp.rollout.SimConfig` from user-facing options."""
     if law_config is None:
         law_config = control.LawConfig(law=law)
@@ -47,7 +49,10 @@ def make_config(*, law="jt", actuator=None, scene_=None, law_config=None, max_sp
         raise JaximpError(f"max_speed must be positive, got {max_speed!r}")
     if engine not in ENGINES:
         raise JaximpError(f"unknown engine {engine!r}; choose one of {ENGINES}")
-    return rollout.SimConfig(law=law_config, actuator=actuator, wall=scene_, max_speed=float(max_speed), engine=engine)
+    if not (isinstance(substeps, (int, np.integer)) and not isinstance(substeps, bool) and substeps >= 1):
+        raise JaximpError(f"substeps must be a positive integer (physics steps per control period), got {substeps!r}")
+    return rollout.SimConfig(law=law_config, actuator=actuator, wall=scene_, max_speed=float(max_speed), engine=engine,
+                             substeps=int(substeps))
 
 
 def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
@@ -131,6 +136,7 @@ def simulate(
     max_speed: float = 100.0,
     checkpoint: bool = True,
     engine: str = "auto",
+    substeps: int = 1,
 ) -> Result:
     """Run the impedance-controlled arm along a reference at a fixed step.
 
@@ -150,8 +156,11 @@ def simulate(
       max_speed: joint speed that flags divergence.
       checkpoint: rematerialise steps in reverse mode (see :func:`jaximp.rollout.rollout`; on
         by default, it makes gradients faster and their memory bounded).
-      engine: ``"auto"`` (the serial-chain fast path for contact-free serial arms, else MJX),
-        ``"mjx"`` or ``"chain"`` (see :mod:`jaximp.engine`).
+      engine: ``"auto"`` (the serial-chain fast path for serial arms of hinges, free or against a
+        frictionless wall; else MJX), ``"mjx"`` or ``"chain"`` (see :mod:`jaximp.engines`).
+      substeps: physics steps per control period: the law runs every ``dt`` and its torque is
+        held over ``substeps`` steps of ``dt / substeps``; results are sampled every ``dt``. A
+        finer physics step for stiff or light models (wrists without armature, stiff walls).
 
     Returns:
       a :class:`jaximp.Result` of ``T`` samples.
@@ -168,7 +177,8 @@ def simulate(
       >>> float(jaximp.metrics.rms_position_error(res))   # doctest: +SKIP
       0.0080891...
     """
-    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
+    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine,
+                         substeps=substeps)
     if not isinstance(gains, control.Gains):
         raise JaximpError(f"gains must be a jaximp.Gains, got {type(gains).__name__}")
     if gains.batch_shape and not _traced(gains.K):
@@ -176,9 +186,9 @@ def simulate(
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
     traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
-    if traced and not _compile.inside() and isinstance(make_engine(arm, dt, config.wall, config.engine), MjxEngine):
+    if traced and not _compile.inside() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):
         warnings.warn(
-            "simulate runs on MJX here (a contact scene or a model the fast path does not cover) inside a "
+            "simulate runs on MJX here (a wall with friction or a model the fast path does not cover) inside a "
             "jax.jit/grad/vmap of your own, which compiles with XLA's default CPU options: MJX's step can "
             "then take minutes to compile and run tens of times slower. Wrap your outermost function in "
             "jaximp.jit instead of jax.jit (see the README, 'Why a custom jit')",
@@ -196,7 +206,8 @@ def _warn(result: Result) -> None:
         step = int(result.diverged_step)
         warnings.warn(
             f"the simulation diverged at step {step} (t = {float(result.time[step]):.4f} s); the state is "
-            "frozen from there on (Result.diverged, Result.diverged_step): lower the gains or the step",
+            "frozen from there on (Result.diverged, Result.diverged_step): lower the gains, shorten the control "
+            "period (the reference's sample step), or give the physics a finer step under it with substeps=",
             SimulationWarning, stacklevel=3,
         )
     windows = ill_conditioned_windows(result)

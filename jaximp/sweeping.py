@@ -25,7 +25,7 @@ from jaximp.arm import Arm, payload_template
 from jaximp.control import Gains
 from jaximp.errors import JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
-from jaximp.engine import make_engine, with_model_params
+from jaximp.engines import make_engine, with_model_params
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 from jaximp.scene import stack_walls
 from jaximp.trajectory import Reference
@@ -42,7 +42,7 @@ DEFAULT_METRICS = (
     "saturation_fraction",
 )
 SCENARIO_AXES = ("q0", "dq0", "f_ext")
-MODEL_AXES = ("payload", "scene")  # parameters of the MJX model, set per setting
+MODEL_AXES = ("payload", "scene")  # model parameters, set per setting
 BATCHABLE = SCENARIO_AXES + MODEL_AXES
 # Upper bound on the floats a step keeps per setting when whole trajectories are stacked.
 _FLOATS_PER_STEP = 90
@@ -178,7 +178,7 @@ def _per_setting(engine, config, names, keep, stride, F_d_metric, model_axes, re
 @functools.lru_cache(maxsize=32)
 def _compiled_chunk(arm: Arm, dt: float, config, names: tuple, keep: str, stride: int, F_d_metric: bool, axes: tuple, n_devices: int, x64: bool):
     del x64  # cache key
-    engine = make_engine(arm, dt, config.wall, config.engine)
+    engine = make_engine(arm, config.physics_step(dt), config.wall, config.engine)
     model_axes = tuple(a for a in MODEL_AXES if a in axes)
     per = functools.partial(_per_setting, engine, config, names, keep, stride, F_d_metric, model_axes)
     in_axes = (None, 0) + tuple(0 if name in axes else None for name in SCENARIO_AXES) + (0,) * len(model_axes)
@@ -210,11 +210,12 @@ def sweep(
     save_to=None,
     max_speed: float = 100.0,
     engine: str = "auto",
+    substeps: int = 1,
 ) -> SweepResult:
     """Run every setting of a batched ``gains`` (leading axis ``B``) and tabulate metrics.
 
     Args:
-      arm, reference, law, scene, actuator, law_config, dt, max_speed, engine: as in
+      arm, reference, law, scene, actuator, law_config, dt, max_speed, engine, substeps: as in
         :func:`jaximp.simulate`.
       gains: batched :class:`jaximp.Gains`, ``K (B, 6)`` or ``(B, 6, 6)`` (see :mod:`jaximp.sampling`).
       q0, dq0: ``(nv,)`` shared, or ``(B, nv)`` per setting when named in ``in_axes``. Default q0:
@@ -222,7 +223,7 @@ def sweep(
       f_ext: ``(T, 6)`` shared, or ``(B, T, 6)`` per setting when ``"f_ext"`` is in ``in_axes``.
       payload: ``(B,)`` payload masses (kg), one per setting (name ``"payload"`` in ``in_axes``):
         a solid sphere at the end-effector site, part of the model as with
-        :func:`jaximp.with_payload`. Runs on the MJX engine (the fast path's masses are constants).
+        :func:`jaximp.with_payload` (its mass is an input of the program on both engines).
       scene: a :class:`jaximp.Wall`, or with ``"scene"`` in ``in_axes`` a sequence of ``B`` walls
         (one per setting; they may differ in ``point`` and ``solref``, see
         :func:`jaximp.scene.stack_walls`).
@@ -254,7 +255,8 @@ def sweep(
     walls = None
     if "scene" in in_axes:
         scene, *walls = stack_walls(scene if scene is not None else ())
-    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine)
+    config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine,
+                         substeps=substeps)
     if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:
         raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling")
     n = gains.batch_shape[0]
@@ -268,9 +270,7 @@ def sweep(
         payload = np.asarray(payload, dtype=float)
         if payload.shape != (n,) or not np.all(np.isfinite(payload) & (payload >= 0)):
             raise JaximpError(f"payload must be {n} finite masses >= 0 (kg), one per setting; got shape {payload.shape}")
-        if engine == "chain":
-            raise JaximpError("per-setting payloads run on MJX; use engine='auto' or 'mjx'")
-        arm, config = payload_template(arm), dataclasses.replace(config, engine="mjx")
+        arm = payload_template(arm)
     if walls is not None and len(walls[0]) != n:
         raise JaximpError(f"scene is named in in_axes, so it needs {n} walls, one per setting; got {len(walls[0])}")
     unknown = set(metrics) - set(_metrics.ALL)

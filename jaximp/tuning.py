@@ -32,7 +32,7 @@ from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
 from jaximp.arm import payload_template, with_payload
-from jaximp.engine import make_engine, with_model_params
+from jaximp.engines import make_engine, with_model_params
 from jaximp.scene import stack_walls
 from jaximp.simulate import make_config, prepare_inputs, simulate
 
@@ -134,7 +134,7 @@ class _RunState:
 
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
-    """Scenario inputs stacked on a leading axis, and the MJX model parameters that differ between
+    """Scenario inputs stacked on a leading axis, and the model parameters that differ between
     scenarios (``{"payload": (N,), "scene": ((N, 3), (N, 2))}``; empty when none do)."""
     arm, wall = scenarios[0].arm, scenarios[0].wall
     lengths = {len(s.reference) for s in scenarios}
@@ -181,6 +181,7 @@ def tune(
     save_to=None,
     save_every: int = 10,
     devices: int | None = None,
+    substeps: int = 1,
 ) -> TuneResult:
     """Tune impedance gains by gradient descent through the rollout.
 
@@ -193,8 +194,8 @@ def tune(
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
       steps: update steps. optimizer: default Adam (0.05) after global-norm clipping at 100.
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
-      law, actuator, law_config, dt: as in :func:`jaximp.simulate`; the default actuator is the
-        smooth saturation (hard clipping has zero gradient beyond the limits).
+      law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
+        is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint: rematerialise steps in reverse mode (memory ~ one step, not T).
       truncation: optional truncated backpropagation window (steps).
       patience: stop when the best loss has not improved by ``min_improvement`` (relative) for
@@ -235,16 +236,12 @@ def tune(
     if save_to is not None and Path(save_to).suffix != ".npz":
         raise JaximpError(f"save_to must be a .npz path, got {str(save_to)!r}")
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
-    config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall)
+    config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall, substeps=substeps)
     arm, wall, refs, q0, dq0, f_ext, dt, model = _stack_scenarios(scenarios, dt)
-    if model:  # payloads or walls that differ between scenarios are MJX model parameters
-        if config.engine == "chain":
-            raise JaximpError("scenarios with payloads or differing walls run on MJX; use engine='auto' or 'mjx'")
-        config = dataclasses.replace(config, engine="mjx")
     model = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), model)
     param = Diagonal() if param is None else param
     optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.05))
-    engine = make_engine(arm, dt, wall, config.engine)
+    engine = make_engine(arm, config.physics_step(dt), wall, config.engine)
 
     multistart = bool(gains0.batch_shape)
     starts = gains0.batch_shape[0] if multistart else 1
@@ -350,7 +347,7 @@ def tune(
     tuned = Gains(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
     first = scenarios[0]
     first_arm = with_payload(first.arm, first.payload) if first.payload > 0 else first.arm
-    run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine).numpy()  # noqa: E731
+    run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine, substeps=substeps).numpy()  # noqa: E731
     losses_all = np.stack(losses)
     return TuneResult(
         gains=tuned,

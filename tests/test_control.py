@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 import jaximp
 from jaximp import JaximpError, control
-from jaximp.engine import make_engine
+from jaximp.engines import make_engine
 
 
 def numpy_law(arm, q, dq, ref, gains, law, config):

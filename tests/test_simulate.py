@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaximp
-from jaximp import JaximpError, metrics, rollout, scenario
+from jaximp import JaximpError, engines, metrics, scenario
 
 T_SHORT = 0.3  # s: short runs share one compiled program per option set
 
@@ -37,7 +37,7 @@ def test_steps_match_c_mujoco(arm, x64, engine):
     gains = jaximp.Gains(K=[400, 300, 500, 20, 30, 10], B=[40, 30, 50, 2, 3, 1])
     q0 = jaximp.solve_ik(arm, scenario.START) + 0.02
     r = jaximp.simulate(arm, ref, gains, q0=q0, dq0=np.full(6, 0.1), f_ext=f_ext, engine=engine).numpy()
-    m = rollout.sim_model(arm, 1e-3, has_contact=False)
+    m = engines.sim_model(arm, 1e-3, has_contact=False)
     d = mujoco.MjData(m)
     S = arm.dof_to_ctrl()
     for k in range(len(ref) - 1):

@@ -14,7 +14,7 @@ import pytest
 
 import jaximp
 from jaximp import JaximpError, metrics, rollout, sampling, scenario
-from jaximp.engine import make_engine
+from jaximp.engines import make_engine
 from jaximp.simulate import cast_gains, make_config, prepare_inputs
 from jaximp.sweeping import _compiled_chunk, load_sweep, sweep
 
@@ -238,8 +238,8 @@ def test_killed_sweep_resumes_to_the_uninterrupted_table(arm, setup, tmp_path):
 
 
 def test_per_setting_payloads_equal_runs_with_the_payload_in_the_model(arm, setup):
-    """payload=(B,) masses sweep one model whose payload body's mass differs per setting (MJX);
-    each equals simulate on jaximp.with_payload(arm, m), and 0 kg equals the bare arm."""
+    """payload=(B,) masses sweep one model whose payload body's mass differs per setting (on the
+    fast path); each equals MJX's simulate on jaximp.with_payload(arm, m), and 0 kg the bare arm."""
     ref, q0, _ = setup
     masses = np.array([0.0, 1.0, 4.0])
     gains = jaximp.Gains(K=np.tile(scenario.K_DEFAULT, (3, 1)), B=np.tile(scenario.B_DEFAULT, (3, 1)))

@@ -190,8 +190,8 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path)
 
 
 def test_tune_averages_over_payloads_and_wall_placements(planar):
-    """Scenarios may differ in payload and wall placement (MJX model parameters per scenario): the
-    first loss is the mean of each scenario's loss run on its own."""
+    """Scenarios may differ in payload and wall placement (model parameters per scenario, on the
+    fast path): the first loss is the mean of each scenario's loss run on its own."""
     ref = planar_reference(planar, 0.1)
     gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
     x0 = ref.position[0]

@@ -1,18 +1,12 @@
-"""Physics engines behind the closed loop: what the law observes and how a step advances.
+"""The serial-chain fast path: serial chains of hinges, free or against one frictionless plane.
 
-Two implementations of one small interface, both pure JAX:
-
-- :class:`MjxEngine`: MuJoCo MJX, for any model and for contact scenes. Observing runs the MJX
-  position and velocity stages; advancing reuses them (bias forces, the mass-matrix factor).
-- :class:`ChainEngine`: a specialised path for contact-free serial chains of hinge joints,
-  generated from the same ``mujoco.MjModel``: forward kinematics and bias accelerations out from
-  the base, then world-frame recursive Newton-Euler for the bias force and composite rigid bodies
-  for the mass matrix (plus armature) back from the tip, an unrolled Cholesky factorisation, and
-  MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unrolled over the bodies
-  at trace time and written on scalars, so under ``vmap`` every operation is elementwise over the
-  batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA computes it once.
-
-``make_engine`` picks the chain when it applies (``engine="auto"``).
+Generated from the same ``mujoco.MjModel`` as MJX: forward kinematics and bias accelerations
+out from the base, then world-frame recursive Newton-Euler for the bias force and composite rigid
+bodies for the mass matrix (plus armature) back from the tip, an unrolled Cholesky factorisation,
+and MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unrolled over the
+bodies at trace time and written on scalars, so under ``vmap`` every operation is elementwise over
+the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
+computes it once. A wall scene adds the closed-form contact of :mod:`jaximp.engines.contact`.
 """
 
 from __future__ import annotations
@@ -20,150 +14,19 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaximp import kinematics, linalg, scene
-from jaximp.linalg import minus, mul, total
-from jaximp.staging import staged
-from jaximp._mjx import mjx, put_model
+from jaximp import linalg
 from jaximp.arm import PAYLOAD_BODY, Arm
 from jaximp.errors import JaximpError
-
-# Not re-exported by mujoco.mjx: back-substitution with the factor MJX already made, and dJ/dt.
-from mujoco.mjx._src.smooth import solve_m  # noqa: E402
-from mujoco.mjx._src.support import jac_dot  # noqa: E402
-
-ENGINES = ("auto", "mjx", "chain")
+from jaximp.linalg import minus, mul, total
+from jaximp.engines.contact import PlaneContact, normal_force
+from jaximp.observation import Needs, Observation
+from jaximp.staging import staged
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Needs:
-    """Static: which optional quantities the law needs (fields are Python bools)."""
-
-    minv_jt: bool = dataclasses.field(default=False, metadata=dict(static=True))
-    jdot_dq: bool = dataclasses.field(default=False, metadata=dict(static=True))
-    gravity: bool = dataclasses.field(default=False, metadata=dict(static=True))
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Observation:
-    """What the law sees at one state.
-
-    position ``(3,)``, rotation ``(3, 3)``, jacobian ``(6, nv)`` of the ee site (rows [v; w], base
-    axes), twist ``(6,)`` = J dq, bias ``(nv,)`` = C(q, dq) dq + g(q),
-    qpos/qvel ``(nv,)``; when needed: gravity ``(nv,)`` g(q), minv_jt ``(nv, 6)`` M^-1 J^T, jdot_dq
-    ``(6,)`` dJ/dt dq.
-    """
-
-    position: jax.Array
-    rotation: jax.Array
-    jacobian: jax.Array
-    twist: jax.Array
-    bias: jax.Array
-    qpos: jax.Array
-    qvel: jax.Array
-    gravity: jax.Array | None = None
-    minv_jt: jax.Array | None = None
-    jdot_dq: jax.Array | None = None
-
-
-def condition_number(J):
-    """Condition number of Jacobians ``J (..., 6, nv)`` (ratio of extreme singular values). One
-    batched LAPACK call: the rollout computes it once per run from the stacked Jacobians, never
-    inside the step."""
-    s = jnp.linalg.svd(J, compute_uv=False)
-    return s[..., 0] / jnp.maximum(s[..., -1], jnp.finfo(s.dtype).tiny)
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class MjxEngine:
-    """MJX physics. State: ``mjx.Data``."""
-
-    arm: Arm
-    m: mjx.Model
-
-    def init(self, q0, dq0):
-        return mjx.make_data(self.m).replace(qpos=q0, qvel=dq0)
-
-    def with_plane(self, point, solref):
-        """The engine with the scene's plane through ``point (3,)`` and both contact geoms'
-        ``solref (2,)`` set (may be traced: one wall per vmapped setting)."""
-        ids = [mujoco.mj_name2id(self.arm.mj_model, mujoco.mjtObj.mjOBJ_GEOM, name) for name in (scene.PLANE_GEOM, scene.EE_GEOM)]
-        m = self.m.replace(geom_pos=self.m.geom_pos.at[ids[0]].set(point),
-                           geom_solref=self.m.geom_solref.at[np.array(ids)].set(solref))
-        return dataclasses.replace(self, m=m)
-
-    def with_payload_mass(self, mass):
-        """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
-        ``mass`` (may be traced, e.g. one value per vmapped setting) and its inertia scaled with it."""
-        model = self.arm.mj_model
-        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
-        if body < 0:
-            raise JaximpError(f"{self.arm.name} has no payload body; build it with jaximp.arm.payload_template")
-        m0 = float(model.body_mass[body])
-        chain = [body]
-        while chain[-1] > 0:
-            chain.append(int(model.body_parentid[chain[-1]]))
-        m = self.m.replace(
-            body_mass=self.m.body_mass.at[body].set(mass),
-            body_inertia=self.m.body_inertia.at[body].multiply(mass / m0),
-            body_subtreemass=self.m.body_subtreemass.at[np.array(chain)].add(mass - m0),
-        )
-        return dataclasses.replace(self, m=m)
-
-    def q(self, state):
-        return state.qpos
-
-    def dq(self, state):
-        return state.qvel
-
-    def with_state(self, state, q, dq):
-        return state.replace(qpos=q, qvel=dq)
-
-    def observe(self, state, needs: Needs, token=None):
-        del token  # a hint for the chain engine's fusion; MJX's stages are already split
-        m, arm = self.m, self.arm
-        d = mjx.fwd_velocity(m, mjx.fwd_position(m, state))
-        p, R = kinematics.pose_from_data(arm, d)
-        J = kinematics.jacobian_from_data(arm, d)
-        extra = {}
-        if needs.minv_jt:
-            extra["minv_jt"] = solve_m(m, d, J.T)
-        if needs.jdot_dq:
-            jacp_dot, jacr_dot = jac_dot(m, d, p, arm.ee_body_id)
-            extra["jdot_dq"] = jnp.concatenate([jacp_dot.T, jacr_dot.T]) @ d.qvel
-        if needs.gravity:
-            still = mjx.com_vel(m, d.replace(qvel=jnp.zeros_like(d.qvel)))
-            extra["gravity"] = mjx.rne(m, still).qfrc_bias
-        obs = Observation(p, R, J, J @ d.qvel, d.qfrc_bias, d.qpos, d.qvel, **extra)
-        return obs, d
-
-    def advance(self, work, obs: Observation, tau, f_ext, token=None):
-        """``(next state, qacc, F_ext measured)`` from the observed data ``work``."""
-        del token  # as in observe
-        m, d = self.m, work
-        ctrl = jnp.asarray(self.arm.dof_to_ctrl(), tau.dtype) @ tau
-        body = self.arm.ee_body_id
-        f, t = f_ext[:3], f_ext[3:]
-        # MuJoCo applies xfrc at the body's centre of mass: shift the torque to the site point.
-        t = t + jnp.cross(obs.position - d.xipos[body], f)
-        xfrc = jnp.zeros_like(d.xfrc_applied).at[body].set(jnp.concatenate([f, t]))
-        d = mjx.fwd_acceleration(m, mjx.fwd_actuation(m, d.replace(ctrl=ctrl, xfrc_applied=xfrc)))
-        if d._impl.efc_J.size:
-            d = mjx.solve(m, d)
-            F_ext = f_ext + scene.contact_wrench(self.arm, d, obs.position)
-        else:
-            d = d.replace(qacc=d.qacc_smooth)
-            F_ext = f_ext
-        return mjx.euler(m, d), d.qacc, F_ext
-
-
-# ---------------------------------------------------------------- the serial-chain fast path
 # Small linear algebra on tuples of scalars: under vmap each scalar is a (B,) vector, so every
 # operation is elementwise (no batched tiny matmuls, gathers or scatters). The model's constants
 # are Python floats, folded at trace time by :mod:`jaximp.linalg`'s scalar helpers.
@@ -273,6 +136,8 @@ class ChainEngine:
 
     arm: Arm
     dt: float
+    contact: PlaneContact | None = None
+    payload: object = None  # mass (kg) of the payload body, may be traced; None: the model's
 
     def __post_init__(self):
         why = chain_unsupported(self.arm.mj_model)
@@ -292,7 +157,8 @@ class ChainEngine:
             irot = irot.reshape(3, 3)
             j = int(m.body_jntadr[b]) if m.body_jntnum[b] else None
             bodies.append(dict(
-                pos=_const3(m.body_pos[b]), rot=_const33(rot), mass=float(m.body_mass[b]), ipos=_const3(m.body_ipos[b]),
+                name=m.body(b).name, pos=_const3(m.body_pos[b]), rot=_const33(rot), mass=float(m.body_mass[b]),
+                ipos=_const3(m.body_ipos[b]),
                 inertia=_const33(irot @ np.diag(m.body_inertia[b]) @ irot.T),
                 dof=None if j is None else int(m.jnt_dofadr[j]),
                 axis=None if j is None else _const3(m.jnt_axis[j]), jpos=None if j is None else _const3(m.jnt_pos[j]),
@@ -313,6 +179,22 @@ class ChainEngine:
 
     def with_state(self, state, q, dq):
         return (q, dq)
+
+    def with_plane(self, point, solref):
+        """The engine with the wall through ``point (3,)`` with ``solref (2,)`` (may be traced)."""
+        if self.contact is None:
+            raise JaximpError("per-setting walls need a scene: pass scene= a jaximp.Wall")
+        return dataclasses.replace(self, contact=self.contact.with_plane(point, solref))
+
+    def with_payload_mass(self, mass):
+        """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
+        ``mass`` (may be traced) and its inertia scaled with it."""
+        if mujoco.mj_name2id(self.arm.mj_model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY) < 0:
+            raise JaximpError(f"{self.arm.name} has no payload body; build it with jaximp.arm.payload_template")
+        loaded = dataclasses.replace(self, payload=mass)
+        if self.contact is None:
+            return loaded
+        return dataclasses.replace(loaded, contact=dataclasses.replace(self.contact, invweight=loaded._ee_invweight()))
 
     def _forward_body(self, body, parent, *joint):
         """One body from its parent's state (and ``joint = (cos q, sin q, dq)`` of its joint, if
@@ -360,17 +242,21 @@ class ChainEngine:
             fn = functools.partial(self._forward_body, body, parent) if not out else functools.partial(self._forward_body, body)
             args = joint if not out else (parent, *joint)
             state = staged(fn, token, *args)
-            out.append(dict(state, mass=body["mass"], dof=body["dof"]))
+            mass = body["mass"]
+            if body["name"] == PAYLOAD_BODY and self.payload is not None:
+                mass, scale = self.payload, self.payload / body["mass"]
+                state = dict(state, inertia=tuple(tuple(mul(x, scale) for x in row) for row in state["inertia"]))
+            out.append(dict(state, mass=mass, dof=body["dof"]))
             parent = state
         return out
 
-    def _backward_body(self, mass, gravity, b, child, o_child):
+    def _backward_body(self, gravity, b, child, o_child):
         """One body and its subtree: force F and moment N (about its anchor) it needs with zero
         joint accelerations, the bias torque about its axis, its composite rigid body (mass m,
         first moment h, rotational inertia J about the world origin) and the momentum (L about the
         origin, P) of that subtree moving at unit speed of its own joint: column terms of the
         mass matrix."""
-        o, com, inertia = b["o"], b["com"], b["inertia"]
+        o, com, inertia, mass = b["o"], b["com"], b["inertia"], b["mass"]
         rc = _sub(com, o)
         fb = _scale(self._point_acc(b, com), mass)
         nb = _add(_mv(inertia, b["dw"]), _cross(b["w"], _mv(inertia, b["w"])))
@@ -403,9 +289,10 @@ class ChainEngine:
         out = [None] * len(chain)
         o_child = None
         for i in reversed(range(len(chain))):
-            b = {k: v for k, v in chain[i].items() if k not in ("mass", "dof", "R", "p")}
-            # Traced inputs are arguments (derivatives see them); constants are closed over.
-            fn = functools.partial(self._backward_body, chain[i]["mass"], gravity)
+            # Traced inputs are arguments (derivatives see them); numbers among them (the masses,
+            # unless a payload's is traced) stay constants.
+            b = {k: v for k, v in chain[i].items() if k not in ("dof", "R", "p")}
+            fn = functools.partial(self._backward_body, gravity)
             if o_child is None:  # the tip: nothing beyond it
                 res = staged(functools.partial(fn, child=child, o_child=None), token, b)
             else:
@@ -418,6 +305,38 @@ class ChainEngine:
         """Bias acceleration of a ``point`` moving with body ``b`` (from its anchor's)."""
         r = _sub(point, b["o"])
         return _add(b["acc"], _add(_cross(b["dw"], r), _cross(b["w"], _cross(b["w"], r))))
+
+    def _mass_matrix(self, chain, back):
+        """Mass matrix (nested tuples) from the composite rigid bodies: ``M[i, j] = S_j . (L_i,
+        P_i)`` for joint j at or before joint i, ``S_j = (axis_j, o_j x axis_j)``; plus the rotor
+        inertia on the diagonal."""
+        nv = self.arm.nv
+        by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
+        armature = self.arm.mj_model.dof_armature
+        M = [[None] * nv for _ in range(nv)]
+        twists = [(chain[by_dof[j]]["axis"], _cross(chain[by_dof[j]]["o"], chain[by_dof[j]]["axis"])) for j in range(nv)]
+        for i in range(nv):
+            L, P = back[by_dof[i]]["L"], back[by_dof[i]]["P"]
+            for j in range(nv):
+                if by_dof[j] <= by_dof[i]:
+                    a, v0 = twists[j]
+                    M[i][j] = total(_dot(a, L), _dot(v0, P), float(armature[i]) if i == j else 0.0)
+                    M[j][i] = M[i][j]
+        return M
+
+    def _ee_invweight(self):
+        """MuJoCo's ``body_invweight0`` (translational) of the end-effector body for this engine's
+        masses: ``trace(J M^-1 J^T) / 3`` at ``qpos0``, J the Jacobian of the body's centre of mass.
+        The contact's regulariser uses it; it changes with a traced payload mass."""
+        m = self.arm.mj_model
+        chain = self._forward(jnp.asarray(m.qpos0), jnp.zeros(self.arm.nv), None)
+        factor = linalg.cholesky(self._mass_matrix(chain, self._backward(chain, False, None)))
+        ee = self.arm.ee_body_id - 1
+        by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
+        cols = [_cross(chain[i]["axis"], _sub(chain[ee]["com"], chain[i]["o"])) if i <= ee else (0.0,) * 3
+                for i in (by_dof[k] for k in range(self.arm.nv))]
+        rows = [[c[r] for c in cols] for r in range(3)]
+        return total(*(_dot(row, linalg.solve_factored(factor, row)) for row in rows)) / 3
 
     def observe(self, state, needs: Needs, token=None):
         """What the law sees at ``state``, and the work for :meth:`advance`. ``token``: see
@@ -437,18 +356,7 @@ class ChainEngine:
         for k in range(nv):
             b = chain[by_dof[k]]
             cols.append(_cross(b["axis"], _sub(s, b["o"])) + b["axis"] if by_dof[k] <= site["body"] else (0.0,) * 6)
-        # Mass matrix from the composite rigid bodies: M[i, j] = S_j . (L_i, P_i) for joint j at or
-        # before joint i, S_j = (axis_j, o_j x axis_j); plus the rotor inertia on the diagonal.
-        armature = self.arm.mj_model.dof_armature
-        M = [[None] * nv for _ in range(nv)]
-        twists = [(chain[by_dof[j]]["axis"], _cross(chain[by_dof[j]]["o"], chain[by_dof[j]]["axis"])) for j in range(nv)]
-        for i in range(nv):
-            L, P = back[by_dof[i]]["L"], back[by_dof[i]]["P"]
-            for j in range(nv):
-                if by_dof[j] <= by_dof[i]:
-                    a, v0 = twists[j]
-                    M[i][j] = total(_dot(a, L), _dot(v0, P), float(armature[i]) if i == j else 0.0)
-                    M[j][i] = M[i][j]
+        M = self._mass_matrix(chain, back)
 
         extra = {}
         if needs.gravity:
@@ -462,64 +370,57 @@ class ChainEngine:
         # Factor and solves are staged: unstaged, XLA would recompute each factor entry in every
         # consumer (the 36 entries of M^-1 J^T stacked as one fused kernel cost a third of a step).
         damped = bool(np.any(self.arm.mj_model.dof_damping))
-        factor = staged(linalg.cholesky, token, M) if needs.minv_jt or not damped else None
-        work = (M, cols, None if damped else factor)
+        plane = self.contact
+        factor = staged(linalg.cholesky, token, M) if needs.minv_jt or not damped or plane else None
+        dqs = linalg.unstack(dq)
+        touch = None
+        if plane is not None:
+            # The contact row n^T J_p at the sphere's centre (the site), M^-1 of it, the gap and
+            # the row's reference acceleration and regulariser.
+            row = [total(*(mul(plane.normal[r], cols[k][r]) for r in range(3))) for k in range(nv)]
+            (minv_row,) = staged(_solve_columns, token, factor, [row])
+            gap = plane.gap(s)
+            touch = (row, minv_row, gap, *plane.row(gap, _dot(row, dqs)))
+        work = (M, cols, factor, touch)
         if needs.minv_jt:
             minv_jt = staged(_solve_columns, token, factor, [[cols[k][r] for k in range(nv)] for r in range(6)])
             extra["minv_jt"] = jnp.stack([stack(c) for c in minv_jt], axis=-1)
-        dqs = linalg.unstack(dq)
         twist = stack([total(*(mul(cols[k][r], dqs[k]) for k in range(nv))) for r in range(6)])
         obs = Observation(stack(s), jnp.stack([stack(row) for row in R_s]), J, twist,
                           stack([back[by_dof[k]]["bias"] for k in range(nv)]), q, dq, **extra)
         return obs, work
 
     def advance(self, work, obs: Observation, tau, f_ext, token=None):
-        """MuJoCo's Euler: ``(M + dt D) qacc = tau - bias - D dq + J^T F_ext``, then
-        ``dq += dt qacc``, ``q += dt dq``. Its derivative is staged (a Cholesky solve whose
-        transpose XLA would otherwise copy into every consumer); the forward fuses well as it is."""
+        """MuJoCo's Euler: ``(M + dt D) qacc = tau - bias - D dq + J^T F_ext (+ j^T f)``, then
+        ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` from the unconstrained
+        acceleration ``M^-1 (...)`` (:mod:`jaximp.engines.contact`). Its derivative is staged (a
+        Cholesky solve whose transpose XLA would otherwise copy into every consumer); the forward
+        fuses well as it is."""
         return staged(self._advance, token, work, obs, tau, f_ext, primal=False)
 
     def _advance(self, work, obs: Observation, tau, f_ext):
-        M, cols, factor = work  # factor: of M, when there is no joint damping
+        M, cols, factor, touch = work  # factor: of M, when computed
         nv = self.arm.nv
         damping = self.arm.mj_model.dof_damping
+        damped = bool(np.any(damping))
         dq = obs.qvel
         f = linalg.unstack(f_ext)
         jt_f = _stack([total(*(mul(cols[k][r], f[r]) for r in range(6))) for k in range(nv)], dq.dtype)
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
-        if factor is None:
-            factor = linalg.cholesky([[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)])
-        qacc = jnp.stack(linalg.solve_factored(factor, linalg.unstack(force)))
+        qacc = None
+        if touch is not None:
+            row, minv_row, gap, aref, R = touch
+            free = linalg.solve_factored(factor, linalg.unstack(force))
+            fn = normal_force(gap, _dot(row, free), _dot(row, minv_row), aref, R)
+            if damped:
+                force = force + _stack(row, dq.dtype) * fn
+            else:
+                qacc = _stack(free, dq.dtype) + _stack(minv_row, dq.dtype) * fn
+            f_ext = f_ext + jnp.concatenate([jnp.asarray(self.contact.normal, dq.dtype) * fn, jnp.zeros(3, dq.dtype)])
+        if qacc is None:
+            if damped:
+                factor = linalg.cholesky([[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)]
+                                          for i in range(nv)])
+            qacc = jnp.stack(linalg.solve_factored(factor, linalg.unstack(force)))
         dq_next = dq + self.dt * qacc
         return (obs.qpos + self.dt * dq_next, dq_next), qacc, f_ext
-
-
-def with_model_params(engine, params: dict):
-    """The engine with per-run model parameters set: ``params`` may hold ``"payload"`` (mass, kg)
-    and ``"scene"`` (``(point (3,), solref (2,))`` of the wall); values may be traced."""
-    if "payload" in params:
-        engine = engine.with_payload_mass(params["payload"])
-    if "scene" in params:
-        engine = engine.with_plane(*params["scene"])
-    return engine
-
-
-def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):
-    """The engine for a run (cached per arm, step, scene, choice and precision)."""
-    if engine not in ENGINES:
-        raise JaximpError(f"unknown engine {engine!r}; choose one of {ENGINES}")
-    return _make_engine(arm, dt, wall, engine, bool(jax.config.jax_enable_x64))
-
-
-@functools.lru_cache(maxsize=64)
-def _make_engine(arm: Arm, dt: float, wall, engine: str, x64: bool):
-    del x64  # cache key: put_model makes arrays of the precision enabled now
-    from jaximp.rollout import sim_model
-
-    use_chain = engine == "chain" or (engine == "auto" and wall is None and not chain_unsupported(arm.mj_model))
-    if use_chain:
-        if wall is not None:
-            raise JaximpError("the serial-chain fast path has no contact; use engine='mjx' (or 'auto') with a scene")
-        return ChainEngine(arm, dt)
-    sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
-    return MjxEngine(sim_arm, put_model(sim_model(sim_arm, dt, wall is not None)))

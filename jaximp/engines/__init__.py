@@ -1,0 +1,60 @@
+"""Physics engines behind the closed loop: what the law observes and how a step advances.
+
+Implementations of one small interface (``init``, ``observe``, ``advance``, ``with_state``,
+``with_plane``, ``with_payload_mass``), all pure JAX:
+
+- :class:`jaximp.engines.mjx.MjxEngine`: MuJoCo MJX, for any model and any scene.
+- :class:`jaximp.engines.chain.ChainEngine`: the fast path for serial chains of hinges, with the
+  frictionless wall contact of :mod:`jaximp.engines.contact` in closed form.
+
+:func:`make_engine` picks the chain when it applies (``engine="auto"``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+
+from jaximp import scene
+from jaximp._mjx import put_model
+from jaximp.arm import Arm
+from jaximp.engines.chain import ChainEngine, chain_unsupported
+from jaximp.engines.contact import PlaneContact
+from jaximp.engines.mjx import MjxEngine, sim_model
+from jaximp.errors import JaximpError
+
+ENGINES = ("auto", "mjx", "chain")
+
+__all__ = ["ENGINES", "ChainEngine", "MjxEngine", "make_engine", "sim_model", "with_model_params"]
+
+
+def with_model_params(engine, params: dict):
+    """The engine with per-run model parameters set: ``params`` may hold ``"payload"`` (mass, kg)
+    and ``"scene"`` (``(point (3,), solref (2,))`` of the wall); values may be traced."""
+    if "payload" in params:
+        engine = engine.with_payload_mass(params["payload"])
+    if "scene" in params:
+        engine = engine.with_plane(*params["scene"])
+    return engine
+
+
+def chain_covers(arm: Arm, wall: scene.Wall | None) -> bool:
+    """Whether the fast path runs this arm and scene (a frictionless wall at most)."""
+    return not chain_unsupported(arm.mj_model) and (wall is None or wall.condim == 1)
+
+
+def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):
+    """The engine for a run (cached per arm, step, scene, choice and precision)."""
+    if engine not in ENGINES:
+        raise JaximpError(f"unknown engine {engine!r}; choose one of {ENGINES}")
+    return _make_engine(arm, dt, wall, engine, bool(jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=64)
+def _make_engine(arm: Arm, dt: float, wall, engine: str, x64: bool):
+    del x64  # cache key: put_model makes arrays of the precision enabled now
+    if engine == "chain" or (engine == "auto" and chain_covers(arm, wall)):
+        return ChainEngine(arm, dt, None if wall is None else PlaneContact.from_wall(arm, wall, dt))
+    sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
+    return MjxEngine(sim_arm, put_model(sim_model(sim_arm, dt, wall is not None)))

@@ -1,0 +1,183 @@
+"""The wall's contact on the serial-chain fast path: against C MuJoCo's mj_step and the MJX engine,
+gradients against finite differences, engine choice."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import jaximp
+from jaximp import JaximpError, engines, metrics, rollout, scenario, scene
+from jaximp.simulate import make_config, prepare_inputs
+
+
+@pytest.fixture(scope="session")
+def arm():
+    return scenario.default_arm()
+
+
+def start_pose(arm, sc):
+    return jaximp.solve_ik(arm, np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0]))
+
+
+def replay_in_c_mujoco(arm, wall, r):
+    """Each step of result ``r`` again in C MuJoCo (its default Newton solver, converged) from the
+    result's own state and torque: the largest contact-force, joint and site-position errors."""
+    carm = scene.contact_arm(arm, wall)
+    m = engines.sim_model(carm, 1e-3, has_contact=True)
+    m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 100, 50, 1e-14
+    d = mujoco.MjData(m)
+    S = carm.dof_to_ctrl()
+    n = np.asarray(wall.normal)
+    err = dict(force=0.0, q=0.0, site=0.0)
+    touching = 0
+    for k in range(len(r.time) - 1):
+        d.qpos[:], d.qvel[:] = r.q[k], r.dq[k]
+        d.ctrl[:] = S @ r.tau[k]
+        mujoco.mj_step(m, d)
+        touching += d.nefc > 0
+        force = d.efc_force[0] if d.nefc else 0.0
+        err["force"] = max(err["force"], abs(force - n @ r.F_ext[k, :3]), np.abs(np.cross(n, r.F_ext[k, :3])).max())
+        err["q"] = max(err["q"], np.abs(d.qpos - r.q[k + 1]).max())
+        mujoco.mj_kinematics(m, d)
+        err["site"] = max(err["site"], np.abs(d.site_xpos[carm.ee_site_id] - r.x[k + 1, :3]).max())
+    return err, touching
+
+
+def test_wall_scenario_matches_c_mujoco(arm, x64):
+    """The whole default wall scenario (5 s along the table, 2 s holding): force within 1e-6 N and
+    pose within 1e-9 m of mj_step at every step."""
+    sc = scenario.wall(arm)
+    assert type(engines.make_engine(arm, 1e-3, sc.wall)).__name__ == "ChainEngine"
+    r = jaximp.simulate(arm, sc.reference, sc.gains, q0=start_pose(arm, sc), scene=sc.wall).numpy()
+    err, touching = replay_in_c_mujoco(arm, sc.wall, r)
+    assert touching > 0.9 * len(r.time)
+    assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, err
+    assert abs(r.F_ext[-1, 2] - 10.0) < 0.5  # pressing with F_d at rest
+
+
+def test_contact_that_starts_and_breaks_mid_run_matches_c_mujoco(arm, x64):
+    """A table 4 mm below the start, a fast move: the arm lands and bounces off, with damped
+    joints (the implicit-damping path); every step as mj_step makes it."""
+    spec = arm.spec.copy()
+    for joint, b in zip(spec.joints, [0.5, 0.5, 0.5, 0.05, 0.05, 0.05]):
+        joint.damping = [b, 0.0, 0.0]
+    damped = dataclasses.replace(arm, mj_model=spec.compile(), spec=spec, _mjx_cache={})
+    sc = scenario.wall(damped, duration=0.4, settle=0.2)
+    wall = jaximp.Wall(point=np.subtract(sc.wall.point, (0, 0, 0.004)), normal=sc.wall.normal, solref=(0.005, 0.7))
+    r = jaximp.simulate(damped, sc.reference, sc.gains, q0=start_pose(damped, sc), scene=wall).numpy()
+    fn = r.F_ext[:, 2]
+    onsets = np.flatnonzero((fn[1:] > 0) & (fn[:-1] == 0))
+    lift_offs = np.flatnonzero((fn[1:] == 0) & (fn[:-1] > 0))
+    assert fn[0] == 0 and len(onsets) and np.any(lift_offs > onsets[0]), "the run should land and lift off"
+    err, _ = replay_in_c_mujoco(damped, wall, r)
+    assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, err
+
+
+def test_chain_contact_matches_the_mjx_engine(arm):
+    """Same wall run on both engines (f32): MJX's warm-started single Newton iteration is the
+    only difference, small against the force and the motion."""
+    sc = scenario.wall(arm, duration=0.3, settle=0.1)
+    q0 = start_pose(arm, sc)
+    runs = [jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=sc.wall, engine=e).numpy() for e in ("chain", "mjx")]
+    np.testing.assert_allclose(runs[0].F_ext, runs[1].F_ext, atol=0.1)
+    np.testing.assert_allclose(runs[0].x, runs[1].x, atol=1e-5)
+    assert np.max(runs[0].F_ext[:, 2]) > 5
+
+
+def test_wall_gradient_matches_finite_differences(arm, x64):
+    """d(normal-force error)/d(K scale, B scale, wall stiffness) through a run whose contact
+    starts mid-way (holding 1 mm above the table, pressing down), against central differences."""
+    sc = scenario.wall(arm, duration=0.1, settle=0.0)
+    wall = jaximp.Wall(point=np.subtract(sc.wall.point, (0, 0, 0.001)), normal=sc.wall.normal)
+    config = make_config(scene_=wall, actuator=jaximp.Actuator(saturation="smooth"))
+    hold = jaximp.hold((np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0])), 0.15, 1e-3)
+    ref, q0, dq0, f_ext, dt = prepare_inputs(arm, hold, start_pose(arm, sc), None, None, None)
+    engine = engines.make_engine(arm, dt, wall)
+    point = jnp.asarray(wall.point)
+
+    def loss(p):
+        gains = jaximp.Gains(K=sc.gains.K * p[0], B=sc.gains.B * p[1], F_d=sc.gains.F_d)
+        walled = engine.with_plane(point, jnp.stack([p[2], 1.0]))
+        r = rollout.rollout(walled, config, ref, gains, q0, dq0, f_ext)
+        return metrics.contact_force_rms_error(r, gains.F_d)
+
+    p = jnp.array([1.0, 1.0, 0.01])
+    r0 = rollout.rollout(engine, config, ref, sc.gains, q0, dq0, f_ext)
+    fn = np.asarray(r0.F_ext[:, 2])
+    assert fn[0] == 0 and fn[-1] > 0, "the contact should start mid-way"
+    grad = jax.jit(jax.grad(loss))(p)
+    steps = np.array([1e-5, 1e-5, 1e-8])
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = steps[i]
+        fd = (loss(p + e) - loss(p - e)) / (2 * steps[i])
+        np.testing.assert_allclose(grad[i], fd, rtol=1e-4)
+    assert np.all(np.abs(grad) > 0)
+
+
+def test_per_setting_payloads_and_walls_on_the_fast_path_match_c_mujoco(arm, x64):
+    """One sweep of two settings differing in payload mass and table height and stiffness (program
+    inputs, on the fast path): each setting's every step is C MuJoCo's mj_step on the model built
+    with that payload and wall (the payload changes the contact's regulariser too)."""
+    sc = scenario.wall(arm, duration=0.1, settle=0.0)
+    hold = jaximp.hold((np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0])), 0.15, 1e-3)
+    masses = [0.5, 3.0]
+    walls = [sc.wall, jaximp.Wall(point=np.subtract(sc.wall.point, (0, 0, 0.002)), normal=sc.wall.normal, solref=(0.02, 0.8))]
+    gains = jaximp.Gains(K=np.tile(sc.gains.K, (2, 1)), B=np.tile(sc.gains.B, (2, 1)), F_d=np.tile(sc.gains.F_d, (2, 1)))
+    res = jaximp.sweep(arm, hold, gains, q0=start_pose(arm, sc), payload=masses, scene=walls,
+                       in_axes=("payload", "scene"), keep="trajectories", stride=1)
+    for i, (mass, wall) in enumerate(zip(masses, walls)):
+        r = jax.tree_util.tree_map(lambda a: np.asarray(a)[i], res.trajectories)
+        err, touching = replay_in_c_mujoco(jaximp.with_payload(arm, mass), wall, r)
+        assert touching > 20
+        assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, (mass, err)
+
+
+def test_walls_choose_their_engine(arm):
+    """A frictionless wall runs on the fast path; friction needs MJX, and asking for the chain says so."""
+    frictionless, rough = jaximp.Wall(), jaximp.Wall(friction=0.5)
+    assert type(engines.make_engine(arm, 1e-3, frictionless)).__name__ == "ChainEngine"
+    assert type(engines.make_engine(arm, 1e-3, rough)).__name__ == "MjxEngine"
+    with pytest.raises(JaximpError, match="frictionless"):
+        engines.make_engine(arm, 1e-3, rough, "chain")
+
+
+@pytest.mark.parametrize("solimp", [(0.0, 0.95, 0.001, 0.5, 2), (0.9, 1.0, 0.001, 0.5, 2), (0.9, 0.95, 0.001, 1.5, 2),
+                                    (0.9, 0.95, 0.001, 0.5, 0.5), (0.9, 0.95, 0.001)])
+def test_wall_rejects_bad_solimp(solimp):
+    with pytest.raises(JaximpError, match="solimp"):
+        jaximp.Wall(solimp=solimp)
+
+
+@pytest.mark.parametrize("engine", ["chain", "mjx"])
+def test_substeps_hold_the_torque_over_finer_physics_steps(arm, x64, engine):
+    """substeps=4: every control period equals 4 C MuJoCo mj_step calls at dt / 4 under the period's
+    torque (chain: pressing on the wall; MJX: free space), and results are sampled per period."""
+    sc = scenario.wall(arm, duration=0.1, settle=0.05)
+    wall = sc.wall if engine == "chain" else None
+    r = jaximp.simulate(arm, sc.reference, sc.gains, q0=start_pose(arm, sc), scene=wall, engine=engine, substeps=4).numpy()
+    assert len(r.time) == len(sc.reference)
+    carm = arm if wall is None else scene.contact_arm(arm, wall)
+    m = engines.sim_model(carm, 1e-3 / 4, has_contact=wall is not None)
+    m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 100, 50, 1e-14
+    d = mujoco.MjData(m)
+    for k in range(len(r.time) - 1):
+        d.qpos[:], d.qvel[:] = r.q[k], r.dq[k]
+        d.ctrl[:] = carm.dof_to_ctrl() @ r.tau[k]
+        for _ in range(4):
+            mujoco.mj_step(m, d)
+        np.testing.assert_allclose(d.qpos, r.q[k + 1], atol=1e-9)
+        np.testing.assert_allclose(d.qvel, r.dq[k + 1], atol=1e-9)
+    if wall is not None:
+        assert np.max(r.F_ext[:, 2]) > 5
+
+
+def test_substeps_must_be_a_positive_integer(arm):
+    sc = scenario.wall(arm, duration=0.01, settle=0.0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(JaximpError, match="substeps must be a positive integer"):
+            jaximp.simulate(arm, sc.reference, sc.gains, q0=start_pose(arm, sc), substeps=bad)
