@@ -33,8 +33,8 @@ class SimConfig:
       law: :class:`jaximp.control.LawConfig`. actuator: :class:`jaximp.actuator.Actuator`.
       wall: a :class:`jaximp.scene.Wall` or None (no contact).
       max_speed: joint speed (rad/s or m/s) beyond which the run counts as diverged.
-      engine: ``"auto"`` (the serial-chain fast path when it covers the model and the wall, if
-        any, is frictionless; else MJX), ``"mjx"`` or ``"chain"``.
+      engine: ``"auto"`` (the serial-chain fast path when it covers the model and the wall's
+        friction cone, if any; else MJX), ``"mjx"`` or ``"chain"``.
       substeps: physics steps per control period: the law runs once per period ``dt`` and its
         torque is held over ``substeps`` steps of ``dt / substeps`` (the engine's step).
     """

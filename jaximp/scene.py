@@ -28,7 +28,8 @@ class Wall:
       point, normal: ``(3,)`` in base axes (m). A table is ``Wall(point=(0, 0, h), normal=(0, 0, 1))``.
       solref: MuJoCo ``(timeconst s, dampratio)`` of the contact; larger timeconst is softer.
       solimp: MuJoCo contact impedance ``(dmin, dmax, width m, midpoint, power)``.
-      friction: sliding friction coefficient; 0 makes a frictionless contact (normal force only).
+      friction: sliding friction coefficient; 0 makes a frictionless contact (normal force only),
+        above 0 a condim-3 contact (MuJoCo's pyramidal cone unless the model chooses elliptic).
       radius: radius (m) of the end-effector contact sphere, centred on the ee site.
 
     Example:

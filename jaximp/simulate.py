@@ -157,7 +157,7 @@ def simulate(
       checkpoint: rematerialise steps in reverse mode (see :func:`jaximp.rollout.rollout`; on
         by default, it makes gradients faster and their memory bounded).
       engine: ``"auto"`` (the serial-chain fast path for serial arms of hinges, free or against a
-        frictionless wall; else MJX), ``"mjx"`` or ``"chain"`` (see :mod:`jaximp.engines`).
+        wall; else MJX), ``"mjx"`` or ``"chain"`` (see :mod:`jaximp.engines`).
       substeps: physics steps per control period: the law runs every ``dt`` and its torque is
         held over ``substeps`` steps of ``dt / substeps``; results are sampled every ``dt``. A
         finer physics step for stiff or light models (wrists without armature, stiff walls).
@@ -188,7 +188,7 @@ def simulate(
     traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
     if traced and not _compile.inside() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):
         warnings.warn(
-            "simulate runs on MJX here (a wall with friction or a model the fast path does not cover) inside a "
+            "simulate runs on MJX here (a model the fast path does not cover, or an elliptic friction cone) inside a "
             "jax.jit/grad/vmap of your own, which compiles with XLA's default CPU options: MJX's step can "
             "then take minutes to compile and run tens of times slower. Wrap your outermost function in "
             "jaximp.jit instead of jax.jit (see the README, 'Why a custom jit')",

@@ -25,22 +25,27 @@ def start_pose(arm, sc):
 
 def replay_in_c_mujoco(arm, wall, r):
     """Each step of result ``r`` again in C MuJoCo (its default Newton solver, converged) from the
-    result's own state and torque: the largest contact-force, joint and site-position errors."""
+    result's own state and torque: the largest contact-wrench (N, N m), joint and site-position
+    errors, and the number of steps in contact."""
     carm = scene.contact_arm(arm, wall)
     m = engines.sim_model(carm, 1e-3, has_contact=True)
     m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 100, 50, 1e-14
     d = mujoco.MjData(m)
     S = carm.dof_to_ctrl()
-    n = np.asarray(wall.normal)
     err = dict(force=0.0, q=0.0, site=0.0)
     touching = 0
     for k in range(len(r.time) - 1):
         d.qpos[:], d.qvel[:] = r.q[k], r.dq[k]
         d.ctrl[:] = S @ r.tau[k]
         mujoco.mj_step(m, d)
-        touching += d.nefc > 0
-        force = d.efc_force[0] if d.nefc else 0.0
-        err["force"] = max(err["force"], abs(force - n @ r.F_ext[k, :3]), np.abs(np.cross(n, r.F_ext[k, :3])).max())
+        touching += d.ncon > 0
+        wrench = np.zeros(6)
+        if d.ncon:  # the force on the sphere (geom2), in world axes, and its moment about the site
+            local = np.zeros(6)
+            mujoco.mj_contactForce(m, d, 0, local)
+            force = d.contact.frame[0].reshape(3, 3).T @ local[:3]
+            wrench = np.concatenate([force, np.cross(d.contact.pos[0] - d.site_xpos[carm.ee_site_id], force)])
+        err["force"] = max(err["force"], np.abs(wrench - r.F_ext[k]).max())
         err["q"] = max(err["q"], np.abs(d.qpos - r.q[k + 1]).max())
         mujoco.mj_kinematics(m, d)
         err["site"] = max(err["site"], np.abs(d.site_xpos[carm.ee_site_id] - r.x[k + 1, :3]).max())
@@ -137,13 +142,32 @@ def test_per_setting_payloads_and_walls_on_the_fast_path_match_c_mujoco(arm, x64
         assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, (mass, err)
 
 
+@pytest.mark.parametrize("friction, normal", [(0.6, (0.0, 0.0, 1.0)), (1.5, (0.0, 0.3, 1.0))])
+def test_friction_pyramid_matches_c_mujoco(arm, x64, friction, normal):
+    """Sliding along a level and a tilted table with friction (condim 3, MuJoCo's pyramidal cone):
+    every step's contact wrench (tangential force and its moment about the site included) and
+    state as mj_step makes them."""
+    sc = scenario.wall(arm, duration=0.5, settle=0.2)
+    wall = jaximp.Wall(point=sc.wall.point, normal=normal, friction=friction)
+    r = jaximp.simulate(arm, sc.reference, sc.gains, q0=start_pose(arm, sc), scene=wall).numpy()
+    err, touching = replay_in_c_mujoco(arm, wall, r)
+    assert touching > 100 and np.abs(r.F_ext[:, :2]).max() > 1.0  # in contact, with friction felt
+    assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, err
+
+
 def test_walls_choose_their_engine(arm):
-    """A frictionless wall runs on the fast path; friction needs MJX, and asking for the chain says so."""
-    frictionless, rough = jaximp.Wall(), jaximp.Wall(friction=0.5)
-    assert type(engines.make_engine(arm, 1e-3, frictionless)).__name__ == "ChainEngine"
-    assert type(engines.make_engine(arm, 1e-3, rough)).__name__ == "MjxEngine"
-    with pytest.raises(JaximpError, match="frictionless"):
-        engines.make_engine(arm, 1e-3, rough, "chain")
+    """Walls run on the fast path, with friction too; an elliptic friction cone needs MJX, and
+    asking for the chain then says so."""
+    rough = jaximp.Wall(friction=0.5)
+    for wall in (jaximp.Wall(), rough):
+        assert type(engines.make_engine(arm, 1e-3, wall)).__name__ == "ChainEngine"
+    spec = arm.spec.copy()
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    elliptic = dataclasses.replace(arm, mj_model=spec.compile(), spec=spec, _mjx_cache={})
+    assert type(engines.make_engine(elliptic, 1e-3, rough)).__name__ == "MjxEngine"
+    assert type(engines.make_engine(elliptic, 1e-3, jaximp.Wall())).__name__ == "ChainEngine"
+    with pytest.raises(JaximpError, match="pyramidal"):
+        engines.make_engine(elliptic, 1e-3, rough, "chain")
 
 
 @pytest.mark.parametrize("solimp", [(0.0, 0.95, 0.001, 0.5, 2), (0.9, 1.0, 0.001, 0.5, 2), (0.9, 0.95, 0.001, 1.5, 2),

@@ -5,7 +5,8 @@ Implementations of one small interface (``init``, ``observe``, ``advance``, ``wi
 
 - :class:`jaximp.engines.mjx.MjxEngine`: MuJoCo MJX, for any model and any scene.
 - :class:`jaximp.engines.chain.ChainEngine`: the fast path for serial chains of hinges, with the
-  frictionless wall contact of :mod:`jaximp.engines.contact` in closed form.
+  wall's contact (frictionless, or MuJoCo's pyramidal friction cone) of
+  :mod:`jaximp.engines.contact` solved exactly.
 
 :func:`make_engine` picks the chain when it applies (``engine="auto"``).
 """
@@ -40,8 +41,8 @@ def with_model_params(engine, params: dict):
 
 
 def chain_covers(arm: Arm, wall: scene.Wall | None) -> bool:
-    """Whether the fast path runs this arm and scene (a frictionless wall at most)."""
-    return not chain_unsupported(arm.mj_model) and (wall is None or wall.condim == 1)
+    """Whether the fast path runs this arm and scene (a wall, with friction on a pyramidal cone)."""
+    return not chain_unsupported(arm.mj_model) and (wall is None or wall.condim == 1 or arm.mj_model.opt.cone == 0)
 
 
 def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):

@@ -1,4 +1,4 @@
-"""The serial-chain fast path: serial chains of hinges, free or against one frictionless plane.
+"""The serial-chain fast path: serial chains of hinges, free or against one plane (with or without friction).
 
 Generated from the same ``mujoco.MjModel`` as MJX: forward kinematics and bias accelerations
 out from the base, then world-frame recursive Newton-Euler for the bias force and composite rigid
@@ -22,7 +22,7 @@ from jaximp import linalg
 from jaximp.arm import PAYLOAD_BODY, Arm
 from jaximp.errors import JaximpError
 from jaximp.linalg import minus, mul, total
-from jaximp.engines.contact import PlaneContact, normal_force
+from jaximp.engines.contact import PlaneContact, row_forces
 from jaximp.observation import Needs, Observation
 from jaximp.staging import staged
 
@@ -375,12 +375,12 @@ class ChainEngine:
         dqs = linalg.unstack(dq)
         touch = None
         if plane is not None:
-            # The contact row n^T J_p at the sphere's centre (the site), M^-1 of it, the gap and
-            # the row's reference acceleration and regulariser.
-            row = [total(*(mul(plane.normal[r], cols[k][r]) for r in range(3))) for k in range(nv)]
-            (minv_row,) = staged(_solve_columns, token, factor, [row])
+            # The contact's rows (the normal's, or the friction pyramid's edges), M^-1 of them, the
+            # gap and each row's reference acceleration and regulariser.
             gap = plane.gap(s)
-            touch = (row, minv_row, gap, *plane.row(gap, _dot(row, dqs)))
+            rows = plane.rows(cols, gap)
+            minv_rows = staged(_solve_columns, token, factor, rows)
+            touch = (rows, minv_rows, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]))
         work = (M, cols, factor, touch)
         if needs.minv_jt:
             minv_jt = staged(_solve_columns, token, factor, [[cols[k][r] for k in range(nv)] for r in range(6)])
@@ -409,14 +409,15 @@ class ChainEngine:
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         qacc = None
         if touch is not None:
-            row, minv_row, gap, aref, R = touch
+            rows, minv_rows, gap, aref, R = touch
             free = linalg.solve_factored(factor, linalg.unstack(force))
-            fn = normal_force(gap, _dot(row, free), _dot(row, minv_row), aref, R)
+            A = [[_dot(a, b) for b in minv_rows] for a in rows]
+            fs = row_forces(gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
             if damped:
-                force = force + _stack(row, dq.dtype) * fn
+                force = force + sum(_stack(row, dq.dtype) * f for row, f in zip(rows, fs))
             else:
-                qacc = _stack(free, dq.dtype) + _stack(minv_row, dq.dtype) * fn
-            f_ext = f_ext + jnp.concatenate([jnp.asarray(self.contact.normal, dq.dtype) * fn, jnp.zeros(3, dq.dtype)])
+                qacc = _stack(free, dq.dtype) + sum(_stack(m, dq.dtype) * f for m, f in zip(minv_rows, fs))
+            f_ext = f_ext + self.contact.wrench(fs, gap, dq.dtype)
         if qacc is None:
             if damped:
                 factor = linalg.cholesky([[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)]

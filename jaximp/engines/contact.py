@@ -1,37 +1,55 @@
-"""One soft contact between the end-effector sphere and a plane, in closed form.
+"""One soft contact between the end-effector sphere and a plane, solved exactly.
 
-MuJoCo's constraint model for a single frictionless contact (condim 1): the constraint row is
-``j = n^T J_p`` (the normal times the translational Jacobian at the sphere's centre; any point on
-the normal line gives the same row), its reference acceleration is
+MuJoCo's constraint model for this contact, row by row. Frictionless (condim 1) there is one row,
+``j = n^T J_p`` (the normal times the translational Jacobian at the sphere's centre). With friction
+(condim 3, MuJoCo's default pyramidal cone) there are four, the pyramid's edges
+``j = n^T J_c +- mu t_i^T J_c`` with ``J_c`` the Jacobian at the contact point and ``t_1, t_2`` the
+contact frame's tangents (``mju_makeFrame`` of the normal). Each row has the reference
+acceleration
 
     aref = -b (j dq) - k d(r) r,    k = 1 / (dmax^2 tc^2 zeta^2),  b = 2 / (dmax tc),
 
 with ``r`` the signed gap, ``(tc, zeta)`` the ``solref`` (``tc`` at least two steps, MuJoCo's
-"refsafe") and ``d(r)`` the ``solimp`` impedance, and its regulariser is
-``R = (1 - d) / d * w`` with ``w`` the body's translational inverse weight at the model's
-reference pose (``body_invweight0``, MuJoCo's diagonal approximation). MuJoCo's solvers minimise
-a convex cost whose optimum, for one row, is
+"refsafe") and ``d(r)`` the ``solimp`` impedance, and the regulariser ``R = (1 - d) / d * w``.
+``w`` is MuJoCo's diagonal approximation: the body's translational inverse weight at the
+reference pose (``body_invweight0``), times ``2 mu^2 (1 + mu^2) / impratio`` for pyramid edges.
 
-    f = max(0, -(j a0 - aref) / (j M^-1 j^T + R))    when r <= 0 (else no contact),
+MuJoCo's solvers minimise a convex cost whose optimum satisfies, for the rows ``S`` that push
+(the active set), ``(A_SS + R_S) f_S = -(J_S a0 - aref_S)`` with ``A = J M^-1 J^T`` and ``a0`` the
+unconstrained acceleration, ``f_S >= 0``, and ``J_i a - aref_i >= 0`` for the others. With at most
+four rows every active set is tried (2 or 16 small solves) and the consistent one is taken, so the
+force is the converged solver's, not an iterate. The engine adds ``J^T f`` to the joint forces.
 
-``a0`` the unconstrained acceleration. The engine adds ``j^T f`` to the joint forces. At the
-switches (the gap reaching zero, the force reaching zero) the force is what MuJoCo gives: zero
-on one side, this expression on the other; it is continuous in ``a0`` and ``r`` except where a
-contact starts at non-zero approach speed (the damping term acts at once, as in MuJoCo). Gradients
-are those of the active side, exact almost everywhere.
+At the switches (the gap reaching zero, a row starting or stopping to push) the force is what
+MuJoCo gives, and continuous, except where a contact starts at non-zero approach speed (the
+damping term acts at once, as in MuJoCo). Gradients are those of the active set in force, exact
+almost everywhere.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import jax.numpy as jnp
+import numpy as np
 
+from jaximp import linalg
 from jaximp.errors import JaximpError
+from jaximp.linalg import minus, mul, total
 from jaximp.scene import Wall, contact_arm
 
 # MuJoCo's bounds on the impedance and on R (mjMINIMP, mjMAXIMP, mjMINVAL).
 _MIN_IMP, _MAX_IMP, _MIN_VAL = 1e-4, 0.9999, 1e-15
+
+
+def contact_frame(normal) -> tuple:
+    """MuJoCo's contact frame for a normal (``mju_makeFrame``): ``(normal, t1, t2)``, right-handed."""
+    x = np.asarray(normal, float) / np.linalg.norm(normal)
+    y = np.array([0.0, 1.0, 0.0]) if abs(x[1]) < 0.5 else np.array([0.0, 0.0, 1.0])
+    y = y - x * (x @ y)
+    y /= np.linalg.norm(y)
+    return tuple(tuple(float(v) for v in axis) for axis in (x, y, np.cross(x, y)))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -41,25 +59,33 @@ class PlaneContact:
     Attributes:
       point: ``(3,)`` a point of the plane (may be traced: one wall per vmapped setting).
       solref: ``(2,)`` MuJoCo ``(timeconst, dampratio)`` (may be traced).
-      normal: unit normal ``(3,)`` towards free space (constant). solimp: ``(5,)`` (constant).
+      frame: the contact frame ``(normal, t1, t2)`` (constants; the normal points to free space).
+      solimp: ``(5,)`` (constant). friction: sliding friction ``mu`` (0: frictionless).
       radius: the end-effector sphere's radius. invweight: ``body_invweight0`` of the ee body
-        (translational). dt: the physics step (for the time-constant floor).
+        (translational). impratio: the model's ``opt.impratio``. dt: the physics step.
     """
 
     point: object
     solref: object
-    normal: tuple
+    frame: tuple
     solimp: tuple
+    friction: float
     radius: float
-    invweight: float
+    invweight: object
+    impratio: float
     dt: float
 
     @classmethod
     def from_wall(cls, arm, wall: Wall, dt: float) -> PlaneContact:
-        if wall.condim != 1:
-            raise JaximpError("the chain engine's contact is frictionless (condim 1); a wall with friction runs on engine='mjx'")
-        invweight = float(contact_arm(arm, wall).mj_model.body_invweight0[arm.ee_body_id, 0])
-        return cls(wall.point, wall.solref, wall.normal, wall.solimp, wall.radius, invweight, float(dt))
+        model = contact_arm(arm, wall).mj_model
+        if wall.condim == 3 and model.opt.cone != 0:
+            raise JaximpError("the chain engine's friction is MuJoCo's pyramidal cone; an elliptic cone runs on engine='mjx'")
+        return cls(wall.point, wall.solref, contact_frame(wall.normal), wall.solimp, wall.friction, wall.radius,
+                   float(model.body_invweight0[arm.ee_body_id, 0]), float(model.opt.impratio), float(dt))
+
+    @property
+    def normal(self) -> tuple:
+        return self.frame[0]
 
     def with_plane(self, point, solref) -> PlaneContact:
         return dataclasses.replace(self, point=point, solref=solref)
@@ -67,6 +93,22 @@ class PlaneContact:
     def gap(self, site):
         """Signed distance from the sphere at ``site (3 scalars)`` to the plane (negative: inside)."""
         return sum(self.normal[i] * (site[i] - self.point[i]) for i in range(3)) - self.radius
+
+    def rows(self, cols, gap) -> list:
+        """The constraint rows (each ``nv`` scalars) from the site Jacobian's columns ``cols``
+        (``nv`` 6-tuples: translation, rotation) at gap ``gap``."""
+        n, t1, t2 = self.frame
+        normal = [total(*(mul(n[r], c[r]) for r in range(3))) for c in cols]
+        if not self.friction:
+            return [normal]
+        # The contact point sits on the normal, rho below the sphere's centre (the site): its
+        # velocity along t1 is t1 . (v - rho n x w) = t1 . v - rho t2 . w, along t2 t2 . v + rho t1 . w.
+        rho = total(self.radius, mul(0.5, gap))
+        dot = lambda axis, c, off: total(*(mul(axis[r], c[r + off]) for r in range(3)))  # noqa: E731
+        tangents = ([minus(dot(t1, c, 0), mul(rho, dot(t2, c, 3))) for c in cols],
+                    [total(dot(t2, c, 0), mul(rho, dot(t1, c, 3))) for c in cols])
+        mu = self.friction
+        return [[total(a, mul(sign * mu, b)) for a, b in zip(normal, t)] for t in tangents for sign in (1.0, -1.0)]
 
     def impedance(self, r):
         """MuJoCo's ``solimp`` impedance ``d(r)`` of gap ``r``."""
@@ -82,20 +124,55 @@ class PlaneContact:
             y = jnp.where(x <= mid, lo, hi)
         return jnp.clip(dmin + y * (dmax - dmin), _MIN_IMP, _MAX_IMP)
 
-    def row(self, r, speed):
-        """The constraint row's reference acceleration and regulariser ``(aref, R)`` at gap ``r``
-        and normal speed ``speed = j dq`` (MuJoCo makes both in its position and velocity stages)."""
+    def reference(self, r, speeds):
+        """Per row, the reference acceleration and regulariser ``(aref, R)`` at gap ``r`` and row
+        speeds ``speeds = J dq`` (MuJoCo makes both in its position and velocity stages)."""
         dmax = self.solimp[1]
         timeconst = jnp.maximum(self.solref[0], 2 * self.dt)
         damp_ratio = self.solref[1]
         k = 1 / (dmax**2 * timeconst**2 * damp_ratio**2)
         b = 2 / (dmax * timeconst)
         imp = self.impedance(r)
-        return -b * speed - k * imp * r, jnp.maximum((1 - imp) / imp * self.invweight, _MIN_VAL)
+        mu = self.friction
+        weight = self.invweight * (2 * mu**2 * (1 + mu**2) / self.impratio if mu else 1.0)
+        R = jnp.maximum((1 - imp) / imp * weight, _MIN_VAL)
+        return [-b * v - k * imp * r for v in speeds], [R] * len(speeds)
+
+    def wrench(self, forces, gap, dtype):
+        """The wrench ``(6,)`` the contact's row ``forces`` exert on the end effector, at the site."""
+        n, t1, t2 = (jnp.asarray(a, dtype) for a in self.frame)
+        if not self.friction:
+            return jnp.concatenate([n * forces[0], jnp.zeros(3, dtype)])
+        mu = self.friction
+        f = n * sum(forces) + mu * (forces[0] - forces[1]) * t1 + mu * (forces[2] - forces[3]) * t2
+        arm = -(self.radius + 0.5 * gap) * n  # from the site to the contact point
+        return jnp.concatenate([f, jnp.cross(arm, f)])
 
 
-def normal_force(r, free_acc, inv_mass, aref, R):
-    """The contact's normal force (N, >= 0) at gap ``r``, from the unconstrained normal
-    acceleration ``free_acc = j a0``, ``inv_mass = j M^-1 j^T`` and the row's ``aref``, ``R``."""
-    gap_acc = free_acc - aref
-    return jnp.where((r <= 0) & (gap_acc < 0), -gap_acc / (inv_mass + R), 0.0)
+def row_forces(touching, free_acc, A, aref, R) -> list:
+    """The rows' forces at the optimum of MuJoCo's soft-constraint cost, by trying every active set.
+
+    Args:
+      touching: traced bool, the gap is closed (no rows otherwise).
+      free_acc: per row ``J_i a0``. A: ``J M^-1 J^T`` (nested). aref, R: per row.
+    """
+    n = len(free_acc)
+    a0 = [minus(free_acc[i], aref[i]) for i in range(n)]
+    best, forces = None, None
+    for size in range(n + 1):
+        for S in itertools.combinations(range(n), size):
+            f = [0.0] * n
+            if S:
+                factor = linalg.cholesky([[total(A[i][j], R[i] if i == j else 0.0) for j in S] for i in S])
+                for i, fi in zip(S, linalg.solve_factored(factor, [-a0[i] for i in S])):
+                    f[i] = fi
+            # How far this set is from consistent: a pulling row, or an idle row pushed into.
+            slack = [-f[i] for i in S] + [-total(a0[i], *(mul(A[i][j], f[j]) for j in S)) for i in range(n) if i not in S]
+            violation = jnp.max(jnp.stack(jnp.broadcast_arrays(*slack)), axis=0)
+            if best is None:
+                best, forces = violation, f
+            else:
+                better = violation < best
+                best = jnp.where(better, violation, best)
+                forces = [jnp.where(better, new, old) for new, old in zip(f, forces)]
+    return [jnp.where(touching, fi, 0.0) for fi in forces]
