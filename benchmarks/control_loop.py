@@ -9,11 +9,13 @@ for each batch size and precision: run time of a compiled call, compile time (fi
 compiled call), XLA's temporary memory for the program. Baselines: ``mujoco.rollout`` with 2
 threads (open loop, physics only, same model and steps) and a Python ``mj_step`` loop with the same
 law in NumPy. Scene "wall": the wall scenario (pressing on a table along the move) on the fast
-path and on MJX, against ``mujoco.rollout`` of the same contact model (MuJoCo's default solver,
+path (frictionless, with friction 0.5, and with a payload and table per setting) and on MJX,
+against ``mujoco.rollout`` of the same (frictionless) contact model (MuJoCo's default solver,
 gravity-holding torques plus a push into the table). Writes benchmarks/results/control_loop.json.
 """
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -32,12 +34,18 @@ from jaximp import engines, sampling, scenario  # noqa: E402
 from jaximp.sweeping import _compiled_chunk, sweep  # noqa: E402
 
 
-def jaximp_row(arm, ref, q0, B, T, law, wall=None, engine="auto"):
-    """B = 1: one jitted rollout (``simulate``); larger B: a sharded ``sweep`` in one chunk."""
+def jaximp_row(arm, ref, q0, B, T, law, wall=None, engine="auto", per_setting=False):
+    """B = 1: one jitted rollout (``simulate``); larger B: a sharded ``sweep`` in one chunk.
+    ``per_setting``: every setting with its own payload (0-2 kg) and table (+-5 mm, stiffness)."""
     gains = sampling.random(B, (50, 500), (5, 50), seed=0)
     if wall is not None:  # press on the table with the wall scenario's force
         gains = jaximp.Gains(K=gains.K, B=gains.B, F_d=np.tile([0, 0, -scenario.WALL_FORCE, 0, 0, 0], (B, 1)))
     kw = dict(q0=q0, law=law, scene=wall, engine=engine)
+    if per_setting:
+        rng = np.random.default_rng(0)
+        walls = [jaximp.Wall(point=np.add(wall.point, (0, 0, dz)), normal=wall.normal, solref=(tc, 1.0), friction=wall.friction)
+                 for dz, tc in zip(rng.uniform(-5e-3, 5e-3, B), rng.uniform(0.005, 0.02, B))]
+        kw.update(scene=walls, payload=rng.uniform(0.0, 2.0, B), in_axes=("payload", "scene"))
     if B == 1:
         one = jaximp.Gains(K=gains.K[0], B=gains.B[0], F_d=gains.F_d[0])
         run = lambda: jax.block_until_ready(jaximp.simulate(arm, ref, one, **kw).q)  # noqa: E731
@@ -152,16 +160,19 @@ def main():
     wall_sc = scenario.wall(arm, duration=(args.T - 1) * 1e-3, settle=0.0)
     wall_q0 = jaximp.solve_ik(arm, np.asarray(wall_sc.reference.position[0]), np.asarray(wall_sc.reference.rotation[0]))
     if "wall" in args.scenes:
+        rough = dataclasses.replace(wall_sc.wall, friction=0.5)
+        variants = [("chain", "", wall_sc.wall, False), ("chain", " friction", rough, False),
+                    ("chain", " per-setting", wall_sc.wall, True), ("mjx", "", wall_sc.wall, False)]
         for precision in args.precisions:
             jax.config.update("jax_enable_x64", precision == "f64")
-            for engine in ("chain", "mjx"):
+            for engine, variant, wall, per_setting in variants:
                 for B in args.B:
-                    if engine == "mjx" and B > 1024:
-                        continue  # minutes per call; the ratio is clear at 1024
-                    row = jaximp_row(arm, wall_sc.reference, wall_q0, B, T, "jt", wall=wall_sc.wall, engine=engine)
-                    row.update(law="jt", precision=precision, scene="wall", engine=engine)
+                    if (engine == "mjx" and B > 1024) or (per_setting and B == 1):
+                        continue  # MJX: minutes per call, the ratio is clear at 1024
+                    row = jaximp_row(arm, wall_sc.reference, wall_q0, B, T, "jt", wall=wall, engine=engine, per_setting=per_setting)
+                    row.update(law="jt", precision=precision, scene="wall", engine=engine + variant)
                     rows.append(row)
-                    print(f"jaximp wall {engine} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
+                    print(f"jaximp wall {engine}{variant} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
     jax.config.update("jax_enable_x64", False)
     batch_sizes = sorted({b for b in args.B if b >= 64} | {1024, 4096})
     baselines = [dict(c_rollout_row(arm, q0, B, T), scene="free") for B in batch_sizes]

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 from jaximp.errors import JaximpError
 
+CACHE_HELP = "compile from scratch: no persistent compilation cache (also: JAXIMP_NO_CACHE=1)"
 SIMULATE_KEYS = {
     "arm", "law", "gains", "scene", "f_ext", "f_ext_wrench", "f_ext_t0", "f_ext_t1", "duration", "dt",
     "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature", "substeps",
@@ -214,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--delay", type=int, default=0, help="transport delay in control periods")
     sim.add_argument("--x64", action="store_true", help="run in float64")
     sim.add_argument("--out", default="jaximp-out", help="output folder (default ./jaximp-out)")
+    sim.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
     sim.set_defaults(func=_simulate)
 
     tun = sub.add_parser("tune", help="tune K and B by gradient descent on the default scenario")
@@ -233,6 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--substeps", type=int, default=1, help="physics steps per control period (default 1)")
     tun.add_argument("--x64", action="store_true")
     tun.add_argument("--out", default="jaximp-tune", help="output folder (default ./jaximp-tune)")
+    tun.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
     tun.set_defaults(func=_tune)
     return parser
 
@@ -257,12 +261,21 @@ def _all_cores() -> None:
         pass
 
 
+def _warm_starts(args) -> None:
+    """JAX's persistent compilation cache, unless ``--no-cache`` or ``JAXIMP_NO_CACHE`` is set."""
+    from jaximp import compile as _compile
+
+    if not (args.no_cache or os.environ.get(_compile.CACHE_ENV)):
+        _compile.persistent_cache()
+
+
 def main(argv=None) -> int:
     """Run the command line; bad input prints its message (no traceback) and returns 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("simulate", "tune"):
         _all_cores()
+        _warm_starts(args)
     try:
         if getattr(args, "config", None):
             _apply_config(parser, args, argv)

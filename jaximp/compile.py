@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import threading
+from pathlib import Path
 
 import jax
 
@@ -95,3 +97,30 @@ def jit(fn=None, **kwargs):
 
     call.lower = compiled.lower
     return call
+
+
+CACHE_ENV = "JAXIMP_NO_CACHE"
+
+
+def cache_folder() -> Path:
+    """Where :func:`persistent_cache` keeps compiled programs by default:
+    ``$XDG_CACHE_HOME/jaximp``, else ``~/.cache/jaximp``."""
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "jaximp"
+
+
+def persistent_cache(folder=None) -> Path:
+    """Keep compiled programs on disk, so that a new process with the same arm, options and shapes
+    loads them instead of compiling again (JAX's persistent compilation cache; the command line
+    turns it on, a notebook calls ``jaximp.compile.persistent_cache()`` once, before its first run).
+    Every program is kept, however fast it compiled: jaximp's many small ones add up.
+
+    Returns:
+      the cache folder (``folder``, default :func:`cache_folder`).
+    """
+    folder = Path(folder) if folder is not None else cache_folder()
+    folder.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return folder

@@ -161,6 +161,14 @@ def path_3d(result, arrow_every: int = 250):
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
+    # Equal scales on the three axes: a 0.2 m move in x next to millimetres in y and z would
+    # otherwise be stretched into a shape it does not have.
+    points = np.concatenate([r.x_d[:, :3], r.x[:, :3]])
+    centre = 0.5 * (points.min(0) + points.max(0))
+    half = max(0.5 * float(np.max(points.max(0) - points.min(0))), 1e-3)
+    ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
+           zlim=(centre[2] - half, centre[2] + half))
+    ax.set_box_aspect((1, 1, 1))
     ax.set_title("End-effector path")
     ax.legend()
     fig.tight_layout()

@@ -1,10 +1,17 @@
 """Shared fixtures. Arms are loaded once per session so jitted functions (cached per arm) are
-compiled once; ``x64`` switches float64 on for one test and back off afterwards."""
+compiled once; ``x64`` switches float64 on for one test and back off afterwards. The command line's
+persistent compilation cache stays off in tests (the tests that check it turn it on in a
+subprocess), so in-process CLI calls neither write to the user's cache nor change the session."""
+
+import os
 
 import jax
 import pytest
 
 import jaximp
+from jaximp.compile import CACHE_ENV
+
+os.environ[CACHE_ENV] = "1"
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,11 @@
-"""The command line: summaries, and errors printed without a traceback."""
+"""The command line: summaries, errors printed without a traceback, warm starts."""
+
+import os
+import subprocess
+import sys
 
 from jaximp.cli import main
+from jaximp.compile import CACHE_ENV
 
 
 def test_info_prints_summary(capsys):
@@ -72,3 +77,24 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert resumed["steps"] == 3 and resumed["loss"][:2] == history["loss"]
     # jaximp simulate reads the tuned gains.
     assert main(["simulate", "--duration", "0.3", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0
+
+
+def test_second_simulate_loads_its_programs_from_the_compilation_cache(tmp_path):
+    """The CLI keeps compiled programs under $XDG_CACHE_HOME/jaximp: a second identical run finds
+    every program there (it adds no entry), and --no-cache leaves the cache alone."""
+    env = {k: v for k, v in os.environ.items() if k != CACHE_ENV}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
+    cache = tmp_path / "cache" / "jaximp"
+
+    def run(*extra):
+        cmd = [sys.executable, "-m", "jaximp.cli", "simulate", "--duration", "0.2", "--out", str(tmp_path / "out"), *extra]
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+
+    run()
+    first = sorted(p.name for p in cache.iterdir())
+    assert len(first) >= 3
+    run()
+    assert sorted(p.name for p in cache.iterdir()) == first
+    run("--duration", "0.25", "--no-cache")  # other shapes, compiled afresh and not kept
+    assert sorted(p.name for p in cache.iterdir()) == first
