@@ -116,8 +116,16 @@ def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.0
 @functools.lru_cache(maxsize=8)
 def payload_template(arm: Arm) -> Arm:
     """``with_payload(arm, 1.0)``, shared: runs that set the payload's mass per setting or per
-    scenario (:meth:`jaximp.engines.mjx.MjxEngine.with_payload_mass`) compile once for it."""
+    scenario (:meth:`jaximp.engines.mjx.MjxEngine.with_payload`) compile once for it."""
     return with_payload(arm, 1.0)
+
+
+def payload_body_id(arm: Arm) -> int:
+    """Id of the arm's payload body (:func:`payload_template`); an error when it has none."""
+    body = mujoco.mj_name2id(arm.mj_model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
+    if body < 0:
+        raise ArmError(f"{arm.name} has no payload body; build it with jaximp.arm.payload_template")
+    return body
 
 
 def bundled_path(name: str) -> Path:

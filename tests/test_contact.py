@@ -142,6 +142,36 @@ def test_per_setting_payloads_and_walls_on_the_fast_path_match_c_mujoco(arm, x64
         assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, (mass, err)
 
 
+def test_payload_mass_and_centre_are_program_inputs(arm, x64):
+    """A payload's mass and centre set in the program (the first step towards identifying them
+    from a run): pressing on the table with them is every step C MuJoCo's run of the model built
+    with them, and the gradient of a trajectory misfit with respect to them is central
+    differences'."""
+    sc = scenario.wall(arm, duration=0.1, settle=0.0)
+    hold = jaximp.hold((np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0])), 0.1, 1e-3)
+    template = jaximp.arm.payload_template(arm)
+    config = make_config(scene_=sc.wall, actuator=jaximp.Actuator(saturation="smooth"))
+    ref, q0, dq0, f_ext, dt = prepare_inputs(template, hold, start_pose(arm, sc), None, None, None)
+    engine = engines.make_engine(template, dt, sc.wall)
+    gains = jaximp.Gains(K=sc.gains.K, B=sc.gains.B, F_d=sc.gains.F_d)
+
+    def run(p):
+        return rollout.rollout(engine.with_payload(p[0], p[1:]), config, ref, gains, q0, dq0, f_ext)
+
+    p = jnp.array([1.5, 0.02, -0.01, 0.05])
+    r = run(p).numpy()
+    err, touching = replay_in_c_mujoco(jaximp.with_payload(arm, 1.5, (0.02, -0.01, 0.05)), sc.wall, r)
+    assert touching > 50 and err["force"] < 1e-6 and err["q"] < 1e-9, err
+
+    measured = run(jnp.array([2.0, 0.0, 0.0, 0.03])).q
+    misfit = lambda p: jnp.sum((run(p).q - measured) ** 2)  # noqa: E731
+    grad = jax.jit(jax.grad(misfit))(p)
+    for i, h in enumerate([1e-4] * 4):
+        e = np.zeros(4)
+        e[i] = h
+        np.testing.assert_allclose(grad[i], (misfit(p + e) - misfit(p - e)) / (2 * h), rtol=1e-4)
+
+
 @pytest.mark.parametrize("friction, normal", [(0.6, (0.0, 0.0, 1.0)), (1.5, (0.0, 0.3, 1.0))])
 def test_friction_pyramid_matches_c_mujoco(arm, x64, friction, normal):
     """Sliding along a level and a tilted table with friction (condim 3, MuJoCo's pyramidal cone):

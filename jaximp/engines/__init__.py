@@ -1,7 +1,7 @@
 """Physics engines behind the closed loop: what the law observes and how a step advances.
 
 Implementations of one small interface (``init``, ``observe``, ``advance``, ``with_state``,
-``with_plane``, ``with_payload_mass``), all pure JAX:
+``with_plane``, ``with_payload``), all pure JAX:
 
 - :class:`jaximp.engines.mjx.MjxEngine`: MuJoCo MJX, for any model and any scene.
 - :class:`jaximp.engines.chain.ChainEngine`: the fast path for serial chains of hinges, with the
@@ -34,7 +34,7 @@ def with_model_params(engine, params: dict):
     """The engine with per-run model parameters set: ``params`` may hold ``"payload"`` (mass, kg)
     and ``"scene"`` (``(point (3,), solref (2,))`` of the wall); values may be traced."""
     if "payload" in params:
-        engine = engine.with_payload_mass(params["payload"])
+        engine = engine.with_payload(params["payload"])
     if "scene" in params:
         engine = engine.with_plane(*params["scene"])
     return engine

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from jaximp import linalg
-from jaximp.arm import PAYLOAD_BODY, Arm
+from jaximp.arm import PAYLOAD_BODY, Arm, payload_body_id
 from jaximp.errors import JaximpError
 from jaximp.linalg import minus, mul, total
 from jaximp.engines.contact import PlaneContact, row_forces
@@ -137,7 +137,7 @@ class ChainEngine:
     arm: Arm
     dt: float
     contact: PlaneContact | None = None
-    payload: object = None  # mass (kg) of the payload body, may be traced; None: the model's
+    payload: tuple | None = None  # (mass kg, com (3,) or None) of the payload body, may be traced
 
     def __post_init__(self):
         why = chain_unsupported(self.arm.mj_model)
@@ -186,12 +186,13 @@ class ChainEngine:
             raise JaximpError("per-setting walls need a scene: pass scene= a jaximp.Wall")
         return dataclasses.replace(self, contact=self.contact.with_plane(point, solref))
 
-    def with_payload_mass(self, mass):
+    def with_payload(self, mass, com=None):
         """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
-        ``mass`` (may be traced) and its inertia scaled with it."""
-        if mujoco.mj_name2id(self.arm.mj_model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY) < 0:
-            raise JaximpError(f"{self.arm.name} has no payload body; build it with jaximp.arm.payload_template")
-        loaded = dataclasses.replace(self, payload=mass)
+        ``mass`` (its inertia scaled with it) and, if given, its centre ``com (3,)`` (m, in the ee
+        site's frame, as in :func:`jaximp.with_payload`); both may be traced. The contact's
+        regulariser follows the new masses (MuJoCo's ``body_invweight0`` of the loaded model)."""
+        payload_body_id(self.arm)
+        loaded = dataclasses.replace(self, payload=(mass, com))
         if self.contact is None:
             return loaded
         return dataclasses.replace(loaded, contact=dataclasses.replace(self.contact, invweight=loaded._ee_invweight()))
@@ -244,11 +245,25 @@ class ChainEngine:
             state = staged(fn, token, *args)
             mass = body["mass"]
             if body["name"] == PAYLOAD_BODY and self.payload is not None:
-                mass, scale = self.payload, self.payload / body["mass"]
-                state = dict(state, inertia=tuple(tuple(mul(x, scale) for x in row) for row in state["inertia"]))
+                state, mass = self._loaded(state, body)
             out.append(dict(state, mass=mass, dof=body["dof"]))
             parent = state
         return out
+
+    def _loaded(self, state, body):
+        """The payload body's state with its traced mass (inertia scaled) and centre, and the mass.
+        The template's payload has no geoms and no children, so its centre is where it sits."""
+        mass, com = self.payload
+        scale = mass / body["mass"]
+        state = dict(state, inertia=tuple(tuple(mul(x, scale) for x in row) for row in state["inertia"]))
+        if com is not None:
+            m = self.arm.mj_model
+            site_rot = np.empty(9)
+            mujoco.mju_quat2Mat(site_rot, m.site_quat[self.arm.ee_site_id])
+            # Offset from the template's centre (the site), in the payload body's (= ee body's) axes.
+            offset = _mv(_const33(site_rot), tuple(com[i] for i in range(3)))
+            state = dict(state, com=_add(state["com"], _mv(state["R"], offset)))
+        return state, mass
 
     def _backward_body(self, gravity, b, child, o_child):
         """One body and its subtree: force F and moment N (about its anchor) it needs with zero

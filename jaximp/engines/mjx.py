@@ -14,8 +14,7 @@ import numpy as np
 
 from jaximp import kinematics, scene
 from jaximp._mjx import mjx
-from jaximp.arm import PAYLOAD_BODY, Arm
-from jaximp.errors import JaximpError
+from jaximp.arm import Arm, payload_body_id
 from jaximp.observation import Needs, Observation
 
 # Not re-exported by mujoco.mjx: back-substitution with the factor MJX already made, and dJ/dt.
@@ -62,13 +61,12 @@ class MjxEngine:
                            geom_solref=self.m.geom_solref.at[np.array(ids)].set(solref))
         return dataclasses.replace(self, m=m)
 
-    def with_payload_mass(self, mass):
+    def with_payload(self, mass, com=None):
         """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
-        ``mass`` (may be traced, e.g. one value per vmapped setting) and its inertia scaled with it."""
+        ``mass`` (its inertia scaled with it) and, if given, its centre ``com (3,)`` (m, in the ee
+        site's frame, as in :func:`jaximp.with_payload`); both may be traced."""
         model = self.arm.mj_model
-        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
-        if body < 0:
-            raise JaximpError(f"{self.arm.name} has no payload body; build it with jaximp.arm.payload_template")
+        body = payload_body_id(self.arm)
         m0 = float(model.body_mass[body])
         chain = [body]
         while chain[-1] > 0:
@@ -78,6 +76,11 @@ class MjxEngine:
             body_inertia=self.m.body_inertia.at[body].multiply(mass / m0),
             body_subtreemass=self.m.body_subtreemass.at[np.array(chain)].add(mass - m0),
         )
+        if com is not None:
+            site_rot = np.empty(9)
+            mujoco.mju_quat2Mat(site_rot, model.site_quat[self.arm.ee_site_id])
+            pos = jnp.asarray(model.site_pos[self.arm.ee_site_id]) + jnp.asarray(site_rot.reshape(3, 3)) @ com
+            m = m.replace(body_pos=m.body_pos.at[body].set(pos))
         return dataclasses.replace(self, m=m)
 
     def q(self, state):
