@@ -70,23 +70,23 @@ class Wall:
         return 1 if self.friction == 0 else 3
 
 
-def stack_walls(walls) -> tuple[Wall, np.ndarray, np.ndarray]:
-    """Several walls as one scene with per-wall ``point (N, 3)`` and ``solref (N, 2)``: they may
-    differ in placement and stiffness, but must share
-    the normal, solimp, friction and contact radius (those shape the compiled program).
+def stack_walls(walls) -> tuple[Wall, np.ndarray, np.ndarray, np.ndarray]:
+    """Several walls as one scene with per-wall ``point (N, 3)``, ``solref (N, 2)`` and
+    ``normal (N, 3)``: they may differ in placement, orientation and stiffness, but must share
+    solimp, friction and contact radius (those shape the compiled program).
 
     Returns:
-      ``(first wall, points, solrefs)``.
+      ``(first wall, points, solrefs, normals)``.
     """
     walls = list(walls)
     if not walls or not all(isinstance(w, Wall) for w in walls):
         raise JaximpError("per-setting scenes must be a sequence of jaximp.Wall, one per setting")
     first = walls[0]
     for i, w in enumerate(walls):
-        if (w.normal, w.solimp, w.friction, w.radius) != (first.normal, first.solimp, first.friction, first.radius):
-            raise JaximpError(f"wall {i} differs from wall 0 in normal, solimp, friction or radius; per-setting walls may "
-                              "only differ in point and solref")
-    return first, np.array([w.point for w in walls]), np.array([w.solref for w in walls])
+        if (w.solimp, w.friction, w.radius) != (first.solimp, first.friction, first.radius):
+            raise JaximpError(f"wall {i} differs from wall 0 in solimp, friction or radius; per-setting walls may "
+                              "only differ in point, normal and solref")
+    return first, np.array([w.point for w in walls]), np.array([w.solref for w in walls]), np.array([w.normal for w in walls])
 
 
 @functools.lru_cache(maxsize=16)

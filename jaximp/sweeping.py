@@ -225,7 +225,7 @@ def sweep(
         a solid sphere at the end-effector site, part of the model as with
         :func:`jaximp.with_payload` (its mass is an input of the program on both engines).
       scene: a :class:`jaximp.Wall`, or with ``"scene"`` in ``in_axes`` a sequence of ``B`` walls
-        (one per setting; they may differ in ``point`` and ``solref``, see
+        (one per setting; they may differ in ``point``, ``normal`` and ``solref``, see
         :func:`jaximp.scene.stack_walls`).
       in_axes: which of ``"q0"``, ``"dq0"``, ``"f_ext"``, ``"payload"``, ``"scene"`` carry a
         leading batch axis.

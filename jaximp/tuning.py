@@ -135,7 +135,7 @@ class _RunState:
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
     """Scenario inputs stacked on a leading axis, and the model parameters that differ between
-    scenarios (``{"payload": (N,), "scene": ((N, 3), (N, 2))}``; empty when none do)."""
+    scenarios (``{"payload": (N,), "scene": [(N, 3), (N, 2), (N, 3)]}``; empty when none do)."""
     arm, wall = scenarios[0].arm, scenarios[0].wall
     lengths = {len(s.reference) for s in scenarios}
     if len(lengths) != 1:
@@ -151,8 +151,7 @@ def _stack_scenarios(scenarios: Sequence[Scenario], dt):
     if np.any(payloads > 0):
         arm, model["payload"] = payload_template(arm), payloads
     if wall is not None and any(s.wall != wall for s in scenarios):
-        wall, points, solrefs = stack_walls(s.wall for s in scenarios)
-        model["scene"] = (points, solrefs)
+        wall, *model["scene"] = stack_walls(s.wall for s in scenarios)
     prepared = [prepare_inputs(arm, s.reference, s.q0, None, s.f_ext, dt) for s in scenarios]
     refs = tuple(jnp.stack([p[0][i] for p in prepared]) for i in range(5))
     q0 = jnp.stack([p[1] for p in prepared])

@@ -116,10 +116,11 @@ def test_wall_gradient_matches_finite_differences(arm, x64):
     assert fn[0] == 0 and fn[-1] > 0, "the contact should start mid-way"
     grad = jax.jit(jax.grad(loss))(p)
     steps = np.array([1e-5, 1e-5, 1e-8])
+    value = jax.jit(loss)
     for i in range(3):
         e = np.zeros(3)
         e[i] = steps[i]
-        fd = (loss(p + e) - loss(p - e)) / (2 * steps[i])
+        fd = (value(p + e) - value(p - e)) / (2 * steps[i])
         np.testing.assert_allclose(grad[i], fd, rtol=1e-4)
     assert np.all(np.abs(grad) > 0)
 
@@ -166,10 +167,11 @@ def test_payload_mass_and_centre_are_program_inputs(arm, x64):
     measured = run(jnp.array([2.0, 0.0, 0.0, 0.03])).q
     misfit = lambda p: jnp.sum((run(p).q - measured) ** 2)  # noqa: E731
     grad = jax.jit(jax.grad(misfit))(p)
+    value = jax.jit(misfit)
     for i, h in enumerate([1e-4] * 4):
         e = np.zeros(4)
         e[i] = h
-        np.testing.assert_allclose(grad[i], (misfit(p + e) - misfit(p - e)) / (2 * h), rtol=1e-4)
+        np.testing.assert_allclose(grad[i], (value(p + e) - value(p - e)) / (2 * h), rtol=1e-4)
 
 
 @pytest.mark.parametrize("friction, normal", [(0.6, (0.0, 0.0, 1.0)), (1.5, (0.0, 0.3, 1.0))])

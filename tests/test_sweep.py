@@ -255,23 +255,29 @@ def test_per_setting_payloads_equal_runs_with_the_payload_in_the_model(arm, setu
         sweep(arm, ref, gains, q0=q0, payload=masses)
 
 
-def test_per_setting_walls_equal_runs_with_each_wall(arm):
-    """Two tables 1 cm apart and of different stiffness in one sweep (in_axes "scene") reproduce
-    simulate with each table alone; walls differing in more than point and solref are refused."""
+@pytest.mark.parametrize("engine", ["auto", "mjx"])
+def test_per_setting_walls_equal_runs_with_each_wall(arm, engine):
+    """Three tables (1 cm apart, of different stiffness, one tilted) in one sweep (in_axes
+    "scene") reproduce simulate with each table alone, on both engines; walls differing in
+    friction are refused."""
     sc = scenario.wall(arm, duration=0.1, settle=0.0)
     low = sc.wall
     high = jaximp.Wall(point=np.add(low.point, (0, 0, 0.01)), normal=low.normal, solref=(0.02, 1.0))
-    gains = jaximp.Gains(K=np.tile(scenario.K_DEFAULT, (2, 1)), B=np.tile(scenario.B_DEFAULT, (2, 1)),
-                         F_d=np.tile(sc.gains.F_d, (2, 1)))
-    res = sweep(arm, sc.reference, gains, q0=sc.q0, scene=[low, high], in_axes=("scene",), keep="trajectories", stride=1)
-    for i, wall in enumerate((low, high)):
-        alone = jaximp.simulate(arm, sc.reference, sc.gains, q0=sc.q0, scene=wall)
+    tilted = jaximp.Wall(point=low.point, normal=(0.0, 0.2, 1.0))
+    walls = [low, high, tilted]
+    gains = jaximp.Gains(K=np.tile(scenario.K_DEFAULT, (3, 1)), B=np.tile(scenario.B_DEFAULT, (3, 1)),
+                         F_d=np.tile(sc.gains.F_d, (3, 1)))
+    res = sweep(arm, sc.reference, gains, q0=sc.q0, scene=walls, in_axes=("scene",), keep="trajectories", stride=1,
+                engine=engine)
+    for i, wall in enumerate(walls):
+        alone = jaximp.simulate(arm, sc.reference, sc.gains, q0=sc.q0, scene=wall, engine=engine)
         # float32 contact transients: batched and single programs round differently (~1e-3 N)
         np.testing.assert_allclose(res.trajectories.F_ext[i], alone.F_ext, rtol=2e-3, atol=1e-2)
     assert not np.allclose(res.trajectories.F_ext[0], res.trajectories.F_ext[1], atol=0.1)
-    tilted = jaximp.Wall(point=low.point, normal=(0, 0.1, 1.0))
-    with pytest.raises(JaximpError, match="may only differ in point and solref"):
-        sweep(arm, sc.reference, gains, q0=sc.q0, scene=[low, tilted], in_axes=("scene",))
+    assert not np.allclose(res.trajectories.F_ext[0], res.trajectories.F_ext[2], atol=0.1)
+    rough = jaximp.Wall(point=low.point, friction=0.5)
+    with pytest.raises(JaximpError, match="may only differ in point, normal and solref"):
+        sweep(arm, sc.reference, gains, q0=sc.q0, scene=[low, rough, high], in_axes=("scene",), engine=engine)
 
 
 def test_sweep_across_processes_with_jax_distributed(arm, setup):

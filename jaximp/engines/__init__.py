@@ -32,7 +32,7 @@ __all__ = ["ENGINES", "ChainEngine", "MjxEngine", "make_engine", "sim_model", "w
 
 def with_model_params(engine, params: dict):
     """The engine with per-run model parameters set: ``params`` may hold ``"payload"`` (mass, kg)
-    and ``"scene"`` (``(point (3,), solref (2,))`` of the wall); values may be traced."""
+    and ``"scene"`` (``(point (3,), solref (2,), normal (3,))`` of the wall); values may be traced."""
     if "payload" in params:
         engine = engine.with_payload(params["payload"])
     if "scene" in params:

@@ -180,11 +180,12 @@ class ChainEngine:
     def with_state(self, state, q, dq):
         return (q, dq)
 
-    def with_plane(self, point, solref):
-        """The engine with the wall through ``point (3,)`` with ``solref (2,)`` (may be traced)."""
+    def with_plane(self, point, solref, normal=None):
+        """The engine with the wall through ``point (3,)`` with ``solref (2,)`` and, if given,
+        unit ``normal (3,)`` (all may be traced)."""
         if self.contact is None:
             raise JaximpError("per-setting walls need a scene: pass scene= a jaximp.Wall")
-        return dataclasses.replace(self, contact=self.contact.with_plane(point, solref))
+        return dataclasses.replace(self, contact=self.contact.with_plane(point, solref, normal))
 
     def with_payload(self, mass, com=None):
         """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
@@ -395,7 +396,7 @@ class ChainEngine:
             gap = plane.gap(s)
             rows = plane.rows(cols, gap)
             minv_rows = staged(_solve_columns, token, factor, rows)
-            touch = (rows, minv_rows, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]))
+            touch = (rows, minv_rows, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
         work = (M, cols, factor, touch)
         if needs.minv_jt:
             minv_jt = staged(_solve_columns, token, factor, [[cols[k][r] for k in range(nv)] for r in range(6)])
@@ -424,7 +425,7 @@ class ChainEngine:
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         qacc = None
         if touch is not None:
-            rows, minv_rows, gap, aref, R = touch
+            rows, minv_rows, gap, aref, R, frame = touch
             free = linalg.solve_factored(factor, linalg.unstack(force))
             A = [[_dot(a, b) for b in minv_rows] for a in rows]
             fs = row_forces(gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
@@ -432,7 +433,7 @@ class ChainEngine:
                 force = force + sum(_stack(row, dq.dtype) * f for row, f in zip(rows, fs))
             else:
                 qacc = _stack(free, dq.dtype) + sum(_stack(m, dq.dtype) * f for m, f in zip(minv_rows, fs))
-            f_ext = f_ext + self.contact.wrench(fs, gap, dq.dtype)
+            f_ext = f_ext + self.contact.wrench(fs, gap, frame, dq.dtype)
         if qacc is None:
             if damped:
                 factor = linalg.cholesky([[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)]

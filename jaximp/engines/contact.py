@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -44,7 +45,14 @@ _MIN_IMP, _MAX_IMP, _MIN_VAL = 1e-4, 0.9999, 1e-15
 
 
 def contact_frame(normal) -> tuple:
-    """MuJoCo's contact frame for a normal (``mju_makeFrame``): ``(normal, t1, t2)``, right-handed."""
+    """MuJoCo's contact frame for a unit normal (``mju_makeFrame``): ``(normal, t1, t2)``,
+    right-handed. Python floats for a constant normal; for a traced one, arrays (the same rule)."""
+    if isinstance(normal, jax.core.Tracer):
+        x = normal
+        y = jnp.where(jnp.abs(x[1]) < 0.5, jnp.array([0.0, 1.0, 0.0], x.dtype), jnp.array([0.0, 0.0, 1.0], x.dtype))
+        y = y - x * (x @ y)
+        y = y / jnp.linalg.norm(y)
+        return tuple(tuple(axis[i] for i in range(3)) for axis in (x, y, jnp.cross(x, y)))
     x = np.asarray(normal, float) / np.linalg.norm(normal)
     y = np.array([0.0, 1.0, 0.0]) if abs(x[1]) < 0.5 else np.array([0.0, 0.0, 1.0])
     y = y - x * (x @ y)
@@ -59,7 +67,7 @@ class PlaneContact:
     Attributes:
       point: ``(3,)`` a point of the plane (may be traced: one wall per vmapped setting).
       solref: ``(2,)`` MuJoCo ``(timeconst, dampratio)`` (may be traced).
-      frame: the contact frame ``(normal, t1, t2)`` (constants; the normal points to free space).
+      frame: the contact frame ``(normal, t1, t2)`` (the normal points to free space; may be traced).
       solimp: ``(5,)`` (constant). friction: sliding friction ``mu`` (0: frictionless).
       radius: the end-effector sphere's radius. invweight: ``body_invweight0`` of the ee body
         (translational). impratio: the model's ``opt.impratio``. dt: the physics step.
@@ -87,8 +95,9 @@ class PlaneContact:
     def normal(self) -> tuple:
         return self.frame[0]
 
-    def with_plane(self, point, solref) -> PlaneContact:
-        return dataclasses.replace(self, point=point, solref=solref)
+    def with_plane(self, point, solref, normal=None) -> PlaneContact:
+        frame = self.frame if normal is None else contact_frame(normal)
+        return dataclasses.replace(self, point=point, solref=solref, frame=frame)
 
     def gap(self, site):
         """Signed distance from the sphere at ``site (3 scalars)`` to the plane (negative: inside)."""
@@ -138,9 +147,10 @@ class PlaneContact:
         R = jnp.maximum((1 - imp) / imp * weight, _MIN_VAL)
         return [-b * v - k * imp * r for v in speeds], [R] * len(speeds)
 
-    def wrench(self, forces, gap, dtype):
-        """The wrench ``(6,)`` the contact's row ``forces`` exert on the end effector, at the site."""
-        n, t1, t2 = (jnp.asarray(a, dtype) for a in self.frame)
+    def wrench(self, forces, gap, frame, dtype):
+        """The wrench ``(6,)`` the contact's row ``forces`` exert on the end effector, at the site
+        (``frame``: :attr:`frame`, passed in so that a traced one is an input where this runs)."""
+        n, t1, t2 = (jnp.stack([jnp.asarray(v, dtype) for v in axis]) for axis in frame)
         if not self.friction:
             return jnp.concatenate([n * forces[0], jnp.zeros(3, dtype)])
         mu = self.friction

@@ -53,12 +53,20 @@ class MjxEngine:
     def init(self, q0, dq0):
         return mjx.make_data(self.m).replace(qpos=q0, qvel=dq0)
 
-    def with_plane(self, point, solref):
-        """The engine with the scene's plane through ``point (3,)`` and both contact geoms'
-        ``solref (2,)`` set (may be traced: one wall per vmapped setting)."""
+    def with_plane(self, point, solref, normal=None):
+        """The engine with the scene's plane through ``point (3,)``, both contact geoms'
+        ``solref (2,)`` and, if given, the plane turned to unit ``normal (3,)`` (all may be traced:
+        one wall per vmapped setting)."""
         ids = [mujoco.mj_name2id(self.arm.mj_model, mujoco.mjtObj.mjOBJ_GEOM, name) for name in (scene.PLANE_GEOM, scene.EE_GEOM)]
         m = self.m.replace(geom_pos=self.m.geom_pos.at[ids[0]].set(point),
                            geom_solref=self.m.geom_solref.at[np.array(ids)].set(solref))
+        if normal is not None:
+            # The shortest rotation taking the plane's z axis to the normal (the plane is
+            # infinite for collision, so its turn about the normal does not matter).
+            quat = jnp.stack([1.0 + normal[2], -normal[1], normal[0], 0.0 * normal[0]])
+            flipped = jnp.asarray([0.0, 1.0, 0.0, 0.0], quat.dtype)  # facing down: half a turn about x
+            quat = jnp.where(normal[2] < -1 + 1e-9, flipped, quat / jnp.maximum(jnp.linalg.norm(quat), 1e-12))
+            m = m.replace(geom_quat=m.geom_quat.at[ids[0]].set(quat))
         return dataclasses.replace(self, m=m)
 
     def with_payload(self, mass, com=None):
