@@ -174,6 +174,28 @@ def test_payload_mass_and_centre_are_program_inputs(arm, x64):
         np.testing.assert_allclose(grad[i], (value(p + e) - value(p - e)) / (2 * h), rtol=1e-4)
 
 
+def test_link_masses_are_program_inputs(arm, x64):
+    """Link masses set in the program (inertias scaled with them) give, pressing on the table,
+    every step of C MuJoCo's run of the model compiled with those masses; unknown names are refused."""
+    sc = scenario.wall(arm, duration=0.1, settle=0.0)
+    hold = jaximp.hold((np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0])), 0.1, 1e-3)
+    config = make_config(scene_=sc.wall)
+    ref, q0, dq0, f_ext, dt = prepare_inputs(arm, hold, start_pose(arm, sc), None, None, None)
+    masses = {"link3": 6.0, "link6": 0.3}
+    engine = engines.make_engine(arm, dt, sc.wall).with_body_masses({k: jnp.asarray(v) for k, v in masses.items()})
+    r = rollout.rollout(engine, config, ref, jaximp.Gains(K=sc.gains.K, B=sc.gains.B, F_d=sc.gains.F_d), q0, dq0, f_ext).numpy()
+    spec = arm.spec.copy()
+    for body in spec.bodies:
+        if body.name in masses:
+            scale = masses[body.name] / body.mass
+            body.mass, body.inertia = masses[body.name], np.asarray(body.inertia) * scale
+    heavier = dataclasses.replace(arm, mj_model=spec.compile(), spec=spec, _mjx_cache={})
+    err, touching = replay_in_c_mujoco(heavier, sc.wall, r)
+    assert touching > 50 and err["force"] < 1e-6 and err["q"] < 1e-9, err
+    with pytest.raises(JaximpError, match="no body 'link9'"):
+        engines.make_engine(arm, dt, sc.wall).with_body_masses({"link9": 1.0})
+
+
 @pytest.mark.parametrize("friction, normal", [(0.6, (0.0, 0.0, 1.0)), (1.5, (0.0, 0.3, 1.0))])
 def test_friction_pyramid_matches_c_mujoco(arm, x64, friction, normal):
     """Sliding along a level and a tilted table with friction (condim 3, MuJoCo's pyramidal cone):

@@ -137,7 +137,8 @@ class ChainEngine:
     arm: Arm
     dt: float
     contact: PlaneContact | None = None
-    payload: tuple | None = None  # (mass kg, com (3,) or None) of the payload body, may be traced
+    masses: dict = dataclasses.field(default_factory=dict)  # body name -> mass (kg), may be traced
+    payload_com: object = None  # (3,) centre of the payload body in the site frame, may be traced
 
     def __post_init__(self):
         why = chain_unsupported(self.arm.mj_model)
@@ -187,16 +188,29 @@ class ChainEngine:
             raise JaximpError("per-setting walls need a scene: pass scene= a jaximp.Wall")
         return dataclasses.replace(self, contact=self.contact.with_plane(point, solref, normal))
 
+    def with_body_masses(self, masses: dict):
+        """The engine with the named bodies' masses (kg) set, each body's inertia scaled with its
+        mass and its centre kept; values may be traced. The contact's regulariser follows the new
+        masses (MuJoCo's ``body_invweight0`` of the model built with them)."""
+        bodies = {b["name"]: b for b in self._bodies[0]}
+        for name in masses:
+            if name not in bodies or not bodies[name]["mass"] > 0:
+                raise JaximpError(f"{self.arm.name} has no body {name!r} with a mass to set; bodies with mass: "
+                                  f"{sorted(n for n, b in bodies.items() if b['mass'] > 0)}")
+        return dataclasses.replace(self, masses={**self.masses, **masses})._refresh_contact()
+
     def with_payload(self, mass, com=None):
         """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
         ``mass`` (its inertia scaled with it) and, if given, its centre ``com (3,)`` (m, in the ee
-        site's frame, as in :func:`jaximp.with_payload`); both may be traced. The contact's
-        regulariser follows the new masses (MuJoCo's ``body_invweight0`` of the loaded model)."""
+        site's frame, as in :func:`jaximp.with_payload`); both may be traced."""
         payload_body_id(self.arm)
-        loaded = dataclasses.replace(self, payload=(mass, com))
+        moved = self if com is None else dataclasses.replace(self, payload_com=com)
+        return moved.with_body_masses({PAYLOAD_BODY: mass})
+
+    def _refresh_contact(self):
         if self.contact is None:
-            return loaded
-        return dataclasses.replace(loaded, contact=dataclasses.replace(self.contact, invweight=loaded._ee_invweight()))
+            return self
+        return dataclasses.replace(self, contact=dataclasses.replace(self.contact, invweight=self._ee_invweight()))
 
     def _forward_body(self, body, parent, *joint):
         """One body from its parent's state (and ``joint = (cos q, sin q, dq)`` of its joint, if
@@ -244,25 +258,25 @@ class ChainEngine:
             fn = functools.partial(self._forward_body, body, parent) if not out else functools.partial(self._forward_body, body)
             args = joint if not out else (parent, *joint)
             state = staged(fn, token, *args)
-            mass = body["mass"]
-            if body["name"] == PAYLOAD_BODY and self.payload is not None:
-                state, mass = self._loaded(state, body)
+            state, mass = self._loaded(state, body)
             out.append(dict(state, mass=mass, dof=body["dof"]))
             parent = state
         return out
 
     def _loaded(self, state, body):
-        """The payload body's state with its traced mass (inertia scaled) and centre, and the mass.
-        The template's payload has no geoms and no children, so its centre is where it sits."""
-        mass, com = self.payload
-        scale = mass / body["mass"]
-        state = dict(state, inertia=tuple(tuple(mul(x, scale) for x in row) for row in state["inertia"]))
-        if com is not None:
+        """A body's state and mass with the masses and payload centre set on this engine (inertia
+        scaled with the mass). The template's payload has no geoms and no children, so moving its
+        centre is moving it."""
+        mass = self.masses.get(body["name"], body["mass"])
+        if body["name"] in self.masses:
+            scale = mass / body["mass"]
+            state = dict(state, inertia=tuple(tuple(mul(x, scale) for x in row) for row in state["inertia"]))
+        if body["name"] == PAYLOAD_BODY and self.payload_com is not None:
             m = self.arm.mj_model
             site_rot = np.empty(9)
             mujoco.mju_quat2Mat(site_rot, m.site_quat[self.arm.ee_site_id])
             # Offset from the template's centre (the site), in the payload body's (= ee body's) axes.
-            offset = _mv(_const33(site_rot), tuple(com[i] for i in range(3)))
+            offset = _mv(_const33(site_rot), tuple(self.payload_com[i] for i in range(3)))
             state = dict(state, com=_add(state["com"], _mv(state["R"], offset)))
         return state, mass
 
@@ -396,7 +410,8 @@ class ChainEngine:
             gap = plane.gap(s)
             rows = plane.rows(cols, gap)
             minv_rows = staged(_solve_columns, token, factor, rows)
-            touch = (rows, minv_rows, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
+            A = [[_dot(a, b) for b in minv_rows] for a in rows]
+            touch = (rows, minv_rows, A, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
         work = (M, cols, factor, touch)
         if needs.minv_jt:
             minv_jt = staged(_solve_columns, token, factor, [[cols[k][r] for k in range(nv)] for r in range(6)])
@@ -411,10 +426,10 @@ class ChainEngine:
         ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` from the unconstrained
         acceleration ``M^-1 (...)`` (:mod:`jaximp.engines.contact`). Its derivative is staged (a
         Cholesky solve whose transpose XLA would otherwise copy into every consumer); the forward
-        fuses well as it is."""
-        return staged(self._advance, token, work, obs, tau, f_ext, primal=False)
+        fuses well as it is, except the contact's active-set solve, staged on its own."""
+        return staged(self._advance, token, work, obs, tau, f_ext, token, primal=False)
 
-    def _advance(self, work, obs: Observation, tau, f_ext):
+    def _advance(self, work, obs: Observation, tau, f_ext, token):
         M, cols, factor, touch = work  # factor: of M, when computed
         nv = self.arm.nv
         damping = self.arm.mj_model.dof_damping
@@ -425,10 +440,10 @@ class ChainEngine:
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         qacc = None
         if touch is not None:
-            rows, minv_rows, gap, aref, R, frame = touch
+            rows, minv_rows, A, gap, aref, R, frame = touch
             free = linalg.solve_factored(factor, linalg.unstack(force))
-            A = [[_dot(a, b) for b in minv_rows] for a in rows]
-            fs = row_forces(gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
+            # Staged: unstaged, XLA copies the 16 active-set solves into each of their consumers.
+            fs = staged(row_forces, token, gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
             if damped:
                 force = force + sum(_stack(row, dq.dtype) * f for row, f in zip(rows, fs))
             else:

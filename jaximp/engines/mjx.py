@@ -14,7 +14,8 @@ import numpy as np
 
 from jaximp import kinematics, scene
 from jaximp._mjx import mjx
-from jaximp.arm import Arm, payload_body_id
+from jaximp.arm import PAYLOAD_BODY, Arm, payload_body_id
+from jaximp.errors import ArmError
 from jaximp.observation import Needs, Observation
 
 # Not re-exported by mujoco.mjx: back-substitution with the factor MJX already made, and dJ/dt.
@@ -69,27 +70,38 @@ class MjxEngine:
             m = m.replace(geom_quat=m.geom_quat.at[ids[0]].set(quat))
         return dataclasses.replace(self, m=m)
 
+    def with_body_masses(self, masses: dict):
+        """The engine with the named bodies' masses (kg) set, each body's inertia scaled with its
+        mass and its centre kept; values may be traced."""
+        model, m = self.arm.mj_model, self.m
+        for name, mass in masses.items():
+            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+            if body < 0 or not model.body_mass[body] > 0:
+                raise ArmError(f"{self.arm.name} has no body {name!r} with a mass to set")
+            m0 = float(model.body_mass[body])
+            chain = [body]
+            while chain[-1] > 0:
+                chain.append(int(model.body_parentid[chain[-1]]))
+            m = m.replace(
+                body_mass=m.body_mass.at[body].set(mass),
+                body_inertia=m.body_inertia.at[body].multiply(mass / m0),
+                body_subtreemass=m.body_subtreemass.at[np.array(chain)].add(mass - m0),
+            )
+        return dataclasses.replace(self, m=m)
+
     def with_payload(self, mass, com=None):
         """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
         ``mass`` (its inertia scaled with it) and, if given, its centre ``com (3,)`` (m, in the ee
         site's frame, as in :func:`jaximp.with_payload`); both may be traced."""
         model = self.arm.mj_model
         body = payload_body_id(self.arm)
-        m0 = float(model.body_mass[body])
-        chain = [body]
-        while chain[-1] > 0:
-            chain.append(int(model.body_parentid[chain[-1]]))
-        m = self.m.replace(
-            body_mass=self.m.body_mass.at[body].set(mass),
-            body_inertia=self.m.body_inertia.at[body].multiply(mass / m0),
-            body_subtreemass=self.m.body_subtreemass.at[np.array(chain)].add(mass - m0),
-        )
-        if com is not None:
-            site_rot = np.empty(9)
-            mujoco.mju_quat2Mat(site_rot, model.site_quat[self.arm.ee_site_id])
-            pos = jnp.asarray(model.site_pos[self.arm.ee_site_id]) + jnp.asarray(site_rot.reshape(3, 3)) @ com
-            m = m.replace(body_pos=m.body_pos.at[body].set(pos))
-        return dataclasses.replace(self, m=m)
+        engine = self.with_body_masses({PAYLOAD_BODY: mass})
+        if com is None:
+            return engine
+        site_rot = np.empty(9)
+        mujoco.mju_quat2Mat(site_rot, model.site_quat[self.arm.ee_site_id])
+        pos = jnp.asarray(model.site_pos[self.arm.ee_site_id]) + jnp.asarray(site_rot.reshape(3, 3)) @ com
+        return dataclasses.replace(engine, m=engine.m.replace(body_pos=engine.m.body_pos.at[body].set(pos)))
 
     def q(self, state):
         return state.qpos
