@@ -1,4 +1,4 @@
-"""The serial-chain fast path: serial chains of hinges, free or against one plane (with or without friction).
+"""The serial-chain fast path: serial chains of hinges, free or against one plane.
 
 Generated from the same ``mujoco.MjModel`` as MJX: forward kinematics and bias accelerations
 out from the base, then world-frame recursive Newton-Euler for the bias force and composite rigid
@@ -6,7 +6,8 @@ bodies for the mass matrix (plus armature) back from the tip, an unrolled Choles
 and MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unrolled over the
 bodies at trace time and written on scalars, so under ``vmap`` every operation is elementwise over
 the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
-computes it once. A wall scene adds the closed-form contact of :mod:`jaximp.engines.contact`.
+computes it once. A wall adds its contact (with or without friction), solved exactly by
+:mod:`jaximp.engines.contact`.
 """
 
 from __future__ import annotations

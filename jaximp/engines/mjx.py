@@ -25,23 +25,24 @@ from mujoco.mjx._src.support import jac_dot  # noqa: E402
 
 def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
     """Copy of the arm's model set up for the loop: step ``dt``, Euler, no control clamping (the
-    actuator block saturates); without a scene no contact or joint-limit constraints, so MJX
+    actuator block saturates) and no joint-limit or equality constraints (neither engine models
+    them; ``simulate`` checks ``q0`` against the limits); without a scene no contact either, so MJX
     skips collision and the solver; with one, a single Newton iteration per step."""
     m = arm.mj_model.__copy__()
     m.opt.timestep = dt
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     flags = mujoco.mjtDisableBit
-    m.opt.disableflags |= flags.mjDSBL_CLAMPCTRL
+    m.opt.disableflags |= flags.mjDSBL_CLAMPCTRL | flags.mjDSBL_LIMIT | flags.mjDSBL_EQUALITY
     if not has_contact:
-        m.opt.disableflags |= flags.mjDSBL_CONTACT | flags.mjDSBL_LIMIT | flags.mjDSBL_EQUALITY
+        m.opt.disableflags |= flags.mjDSBL_CONTACT
     else:
-        # One Newton iteration (warm-started) solves a single soft contact, and MJX then skips its
-        # while_loop, which reverse mode cannot differentiate.
+        # One warm-started Newton iteration: exact while a contact persists, not at its onset
+        # (the README's Engines section); MJX then skips its while_loop, which reverse mode cannot
+        # differentiate.
         m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
         m.opt.iterations = 1
         m.opt.ls_iterations = 8
     return m
-
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
