@@ -224,6 +224,16 @@ def test_walls_choose_their_engine(arm):
         engines.make_engine(elliptic, 1e-3, rough, "chain")
 
 
+def test_model_inputs_need_their_model_parts(arm):
+    """Setting a wall on an engine built without one, or a payload on an arm without the payload
+    body, says what to build instead."""
+    free = engines.make_engine(arm, 1e-3, None)
+    with pytest.raises(JaximpError, match="per-setting walls need a scene"):
+        free.with_plane(jnp.zeros(3), jnp.array([0.02, 1.0]))
+    with pytest.raises(JaximpError, match="no payload body; build it with jaximp.arm.payload_template"):
+        free.with_payload(1.0)
+
+
 @pytest.mark.parametrize("solimp", [(0.0, 0.95, 0.001, 0.5, 2), (0.9, 1.0, 0.001, 0.5, 2), (0.9, 0.95, 0.001, 1.5, 2),
                                     (0.9, 0.95, 0.001, 0.5, 0.5), (0.9, 0.95, 0.001)])
 def test_wall_rejects_bad_solimp(solimp):
