@@ -46,18 +46,15 @@ _MIN_IMP, _MAX_IMP, _MIN_VAL = 1e-4, 0.9999, 1e-15
 
 def contact_frame(normal) -> tuple:
     """MuJoCo's contact frame for a unit normal (``mju_makeFrame``): ``(normal, t1, t2)``,
-    right-handed. Python floats for a constant normal; for a traced one, arrays (the same rule)."""
-    if isinstance(normal, jax.core.Tracer):
-        x = normal
-        y = jnp.where(jnp.abs(x[1]) < 0.5, jnp.array([0.0, 1.0, 0.0], x.dtype), jnp.array([0.0, 0.0, 1.0], x.dtype))
-        y = y - x * (x @ y)
-        y = y / jnp.linalg.norm(y)
-        return tuple(tuple(axis[i] for i in range(3)) for axis in (x, y, jnp.cross(x, y)))
-    x = np.asarray(normal, float) / np.linalg.norm(normal)
-    y = np.array([0.0, 1.0, 0.0]) if abs(x[1]) < 0.5 else np.array([0.0, 0.0, 1.0])
+    right-handed. Python floats for a constant normal (folded into the program); arrays for a
+    traced one."""
+    traced = isinstance(normal, jax.core.Tracer)
+    xp = jnp if traced else np
+    x = xp.asarray(normal) if traced else np.asarray(normal, float) / np.linalg.norm(normal)
+    y = xp.where(xp.abs(x[1]) < 0.5, xp.asarray([0.0, 1.0, 0.0], x.dtype), xp.asarray([0.0, 0.0, 1.0], x.dtype))
     y = y - x * (x @ y)
-    y /= np.linalg.norm(y)
-    return tuple(tuple(float(v) for v in axis) for axis in (x, y, np.cross(x, y)))
+    y = y / xp.linalg.norm(y)
+    return tuple(tuple(axis[i] if traced else float(axis[i]) for i in range(3)) for axis in (x, y, xp.cross(x, y)))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
