@@ -170,6 +170,11 @@ class ChainEngine:
         site = dict(body=self.arm.ee_body_id - 1, pos=_const3(m.site_pos[self.arm.ee_site_id]), rot=_const33(site_rot))
         return bodies, site
 
+    @functools.cached_property
+    def _by_dof(self):
+        """Index of each dof's body in the chain (constant: the chain's order is the model's)."""
+        return {b["dof"]: i for i, b in enumerate(self._bodies[0]) if b["dof"] is not None}
+
     def init(self, q0, dq0):
         return (q0, dq0)
 
@@ -342,7 +347,7 @@ class ChainEngine:
         P_i)`` for joint j at or before joint i, ``S_j = (axis_j, o_j x axis_j)``; plus the rotor
         inertia on the diagonal."""
         nv = self.arm.nv
-        by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
+        by_dof = self._by_dof
         armature = self.arm.mj_model.dof_armature
         M = [[None] * nv for _ in range(nv)]
         twists = [(chain[by_dof[j]]["axis"], _cross(chain[by_dof[j]]["o"], chain[by_dof[j]]["axis"])) for j in range(nv)]
@@ -363,7 +368,7 @@ class ChainEngine:
         chain = self._forward(jnp.asarray(m.qpos0), jnp.zeros(self.arm.nv), None)
         factor = linalg.cholesky(self._mass_matrix(chain, self._backward(chain, False, None)))
         ee = self.arm.ee_body_id - 1
-        by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
+        by_dof = self._by_dof
         cols = [_cross(chain[i]["axis"], _sub(chain[ee]["com"], chain[i]["o"])) if i <= ee else (0.0,) * 3
                 for i in (by_dof[k] for k in range(self.arm.nv))]
         rows = [[c[r] for c in cols] for r in range(3)]
@@ -381,7 +386,7 @@ class ChainEngine:
         s = _add(ee["p"], _mv(ee["R"], site["pos"]))
         R_s = _mm(ee["R"], site["rot"])
         stack = functools.partial(_stack, dtype=q.dtype)
-        by_dof = {b["dof"]: i for i, b in enumerate(chain) if b["dof"] is not None}
+        by_dof = self._by_dof
         # Site Jacobian: dofs of bodies up to the end effector's.
         cols = []
         for k in range(nv):
