@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import kinematics, linalg, pytree
-from jaximp.staging import stager
+from jaximp.staging import spd_factor, spd_solve, staged, stager
 from jaximp.errors import JaximpError
 from jaximp.observation import Needs
 
@@ -231,11 +231,10 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None):
         # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
         lam_sq = dls_damping(smallest_singular_value_sq(J, stage), config)
         A = stage(_task_inertia_inverse, J, obs.minv_jt, lam_sq)
-        factor = stage(linalg.cholesky, A)
-        F = F + jnp.stack(stage(linalg.solve_factored, factor, linalg.unstack(a_d - obs.jdot_dq)))
+        F = F + jnp.stack(spd_solve(token, spd_factor(token, A), A, [linalg.unstack(a_d - obs.jdot_dq)])[0])
     tau = linalg.rmatvec(J, F) + (obs.bias if config.compensation == "bias" else obs.gravity)
     if J.shape[1] > 6:
-        tau = tau + _null_space_torque(obs, config, rest, stage)
+        tau = tau + _null_space_torque(obs, config, rest, token)
     return tau
 
 
@@ -249,11 +248,11 @@ def _task_inertia_inverse(J, minv_jt, shift):
     return A
 
 
-def _null_space_torque(obs, config: LawConfig, rest, stage):
+def _null_space_torque(obs, config: LawConfig, rest, token):
     """Posture torque projected so it produces no end-effector acceleration: ``N^T tau0`` with the
     dynamically consistent ``N = I - Jbar J``, ``Jbar = M^-1 J^T Lambda``, so
     ``N^T tau0 = tau0 - J^T Lambda (M^-1 J^T)^T tau0`` (one small Cholesky solve)."""
     tau0 = config.null_stiffness * (rest - obs.qpos) - config.null_damping * obs.qvel
-    A = stage(_task_inertia_inverse, obs.jacobian, obs.minv_jt, 1e-6)
-    y = stage(linalg.solve_factored, stage(linalg.cholesky, A), linalg.unstack(linalg.rmatvec(obs.minv_jt, tau0)))
+    A = staged(_task_inertia_inverse, token, obs.jacobian, obs.minv_jt, 1e-6)
+    y, = spd_solve(token, spd_factor(token, A), A, [linalg.unstack(linalg.rmatvec(obs.minv_jt, tau0))])
     return tau0 - linalg.rmatvec(obs.jacobian, jnp.stack(y))

@@ -108,6 +108,24 @@ def solve_factored(factor, b):
     return x
 
 
+def solve_columns(factor, A, columns):
+    """``[A^-1 b for b in columns]`` for ``factor = cholesky(A)``; ``A`` itself is not read here, only
+    by :func:`solve_columns_tangent` (the pair is one solve with its derivative)."""
+    del A
+    return [solve_factored(factor, b) for b in columns]
+
+
+def solve_columns_tangent(args, dargs, X):
+    """Derivative of :func:`solve_columns` through ``A`` and the columns, the factor reused:
+    ``dX = A^-1 (dB - dA X)``. Differentiating the unrolled factorisation instead costs more than
+    the rest of a rigid-body step, in both modes."""
+    factor, _, _ = args
+    _, dA, dB = dargs
+    n = len(dA)
+    return [solve_factored(factor, [minus(db[i], total(*(mul(dA[i][j], x[j]) for j in range(n)))) for i in range(n)])
+            for db, x in zip(dB, X)]
+
+
 def matvec(A, x):
     """``A @ x`` for ``A (..., m, n)``, ``x (..., n)``."""
     a, v = entries(A), unstack(x, -1)

@@ -19,10 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import compile as _compile
+from jaximp import linalg
 from jaximp.linalg import is_constant
 
 
-def staged(fn, token, *args, primal: bool = True):
+def staged(fn, token, *args, primal: bool = True, tangent=None):
     """``fn(*args)``, computed behind ``lax.cond(token, ...)`` when a ``token`` is given.
 
     ``token`` is a traced boolean, True at run time and not batched (the rollout passes
@@ -32,9 +33,11 @@ def staged(fn, token, *args, primal: bool = True):
     where :func:`jaximp.compile.derivatives_staged` says so (decided when ``staged`` is called).
     With ``primal=False`` only the derivative is staged: for a piece whose plain forward code
     fuses well (the chain engine's integration step), while its derivative is the part that XLA
-    would duplicate.
+    would duplicate. ``tangent(args, dargs, out) -> dout``, if given, is the derivative to use
+    instead of differentiating ``fn`` (trees like ``args`` and ``fn``'s result; constants'
+    tangents are ``0.0``); it is linear in ``dargs``, and applies with or without a token.
     """
-    if token is None:
+    if token is None and tangent is None:
         return fn(*args)
     stage_derivative = _compile.derivatives_staged()
     leaves, tree = jax.tree_util.tree_flatten(args)
@@ -66,7 +69,7 @@ def staged(fn, token, *args, primal: bool = True):
 
     @jax.custom_jvp
     def run(token, *xs):
-        return jax.lax.cond(token, inner, zeros, *xs) if primal else inner(*xs)
+        return jax.lax.cond(token, inner, zeros, *xs) if primal and token is not None else inner(*xs)
 
     inexact = lambda a: jnp.issubdtype(a.dtype, jnp.inexact)  # noqa: E731  (ints have float0 tangents)
     float0 = lambda a: np.zeros(a.shape, jax.dtypes.float0)  # noqa: E731
@@ -81,11 +84,26 @@ def staged(fn, token, *args, primal: bool = True):
             full = [float0(x) for x in xs]
             for i, dx in zip(floats, dxs):
                 full[i] = dx
-            out, dout = jax.jvp(inner, tuple(xs), tuple(full))
+            if tangent is None:
+                out, dout = jax.jvp(inner, tuple(xs), tuple(full))
+            else:
+                out = inner(*xs)
+                dout = _tangent(xs, full, out)
             return out, [dout[i] for i in float_out]
 
+        def _tangent(xs, dxs, out):
+            args, dargs = list(leaves), [0.0] * len(leaves)
+            for i, x, dx in zip(traced, xs, dxs):
+                args[i] = x
+                dargs[i] = dx if inexact(x) else 0.0
+            tree_out = out_info["tree"]
+            out_full = [w if const else out[w] for const, w in out_info["where"]]
+            dout = jax.tree_util.tree_leaves(tangent(jax.tree_util.tree_unflatten(tree, args), jax.tree_util.tree_unflatten(tree, dargs),
+                                                     jax.tree_util.tree_unflatten(tree_out, out_full)))
+            return [jnp.broadcast_to(jnp.asarray(dout[i], s.dtype), s.shape) for i, s in zip(out_info["pick"], shapes)]
+
         dxs = [tangents[1 + i] for i in floats]
-        if stage_derivative:
+        if stage_derivative and token is not None:
             out, dout = jax.lax.cond(token, jvp, lambda *_: (zeros(), [zeros()[i] for i in float_out]), xs, dxs)
         else:
             out, dout = jvp(xs, dxs)
@@ -96,6 +114,19 @@ def staged(fn, token, *args, primal: bool = True):
 
     outs = run(token, *xs)
     return jax.tree_util.tree_unflatten(out_info["tree"], [w if const else outs[w] for const, w in out_info["where"]])
+
+
+def spd_factor(token, A):
+    """The Cholesky factor of an SPD ``A`` (nested lists of scalars), staged and without a
+    derivative: for :func:`spd_solve`, which differentiates through ``A`` instead."""
+    return staged(linalg.cholesky, token, jax.tree_util.tree_map(lambda a: a if is_constant(a) else jax.lax.stop_gradient(a), A))
+
+
+def spd_solve(token, factor, A, columns):
+    """``[A^-1 b for b in columns]`` (lists of n scalars) given ``factor = spd_factor(token, A)``,
+    staged, with the derivative :func:`jaximp.linalg.solve_columns_tangent` (exact: the factor's
+    own derivative is never needed)."""
+    return staged(linalg.solve_columns, token, factor, A, columns, tangent=linalg.solve_columns_tangent)
 
 
 def stager(token):

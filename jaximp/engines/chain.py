@@ -25,7 +25,7 @@ from jaximp.errors import JaximpError
 from jaximp.linalg import minus, mul, total
 from jaximp.engines.contact import PlaneContact, row_forces
 from jaximp.observation import Needs, Observation
-from jaximp.staging import staged
+from jaximp.staging import spd_factor, spd_solve, staged
 
 
 # Small linear algebra on tuples of scalars: under vmap each scalar is a (B,) vector, so every
@@ -73,10 +73,6 @@ def _cross(a, b):
 
 def _dot(a, b):
     return total(*(mul(x, y) for x, y in zip(a, b)))
-
-
-def _solve_columns(factor, columns):
-    return [linalg.solve_factored(factor, c) for c in columns]
 
 
 def _stack(xs, dtype):
@@ -407,7 +403,7 @@ class ChainEngine:
         # consumer (the 36 entries of M^-1 J^T stacked as one fused kernel cost a third of a step).
         damped = bool(np.any(self.arm.mj_model.dof_damping))
         plane = self.contact
-        factor = staged(linalg.cholesky, token, M) if needs.minv_jt or not damped or plane else None
+        factor = spd_factor(token, M) if needs.minv_jt or not damped or plane else None
         dqs = linalg.unstack(dq)
         touch = None
         if plane is not None:
@@ -415,12 +411,12 @@ class ChainEngine:
             # gap and each row's reference acceleration and regulariser.
             gap = plane.gap(s)
             rows = plane.rows(cols, gap)
-            minv_rows = staged(_solve_columns, token, factor, rows)
+            minv_rows = spd_solve(token, factor, M, rows)
             A = [[_dot(a, b) for b in minv_rows] for a in rows]
             touch = (rows, minv_rows, A, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
         work = (M, cols, factor, touch)
         if needs.minv_jt:
-            minv_jt = staged(_solve_columns, token, factor, [[cols[k][r] for k in range(nv)] for r in range(6)])
+            minv_jt = spd_solve(token, factor, M, [[cols[k][r] for k in range(nv)] for r in range(6)])
             extra["minv_jt"] = jnp.stack([stack(c) for c in minv_jt], axis=-1)
         twist = stack([total(*(mul(cols[k][r], dqs[k]) for k in range(nv))) for r in range(6)])
         obs = Observation(stack(s), jnp.stack([stack(row) for row in R_s]), J, twist,
@@ -433,7 +429,7 @@ class ChainEngine:
         acceleration ``M^-1 (...)`` (:mod:`jaximp.engines.contact`). Its derivative is staged (a
         Cholesky solve whose transpose XLA would otherwise copy into every consumer); the forward
         fuses well as it is, except the contact's active-set solve, staged on its own."""
-        return staged(self._advance, token, work, obs, tau, f_ext, token, primal=False)
+        return self._advance(work, obs, tau, f_ext, token)
 
     def _advance(self, work, obs: Observation, tau, f_ext, token):
         M, cols, factor, touch = work  # factor: of M, when computed
@@ -447,7 +443,7 @@ class ChainEngine:
         qacc = None
         if touch is not None:
             rows, minv_rows, A, gap, aref, R, frame = touch
-            free = linalg.solve_factored(factor, linalg.unstack(force))
+            free, = spd_solve(token, factor, M, [linalg.unstack(force)])
             # Staged: unstaged, XLA copies the 16 active-set solves into each of their consumers.
             fs = staged(row_forces, token, gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
             if damped:
@@ -457,8 +453,8 @@ class ChainEngine:
             f_ext = f_ext + self.contact.wrench(fs, gap, frame, dq.dtype)
         if qacc is None:
             if damped:
-                factor = linalg.cholesky([[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)]
-                                          for i in range(nv)])
-            qacc = jnp.stack(linalg.solve_factored(factor, linalg.unstack(force)))
+                M = [[total(M[i][j], self.dt * float(damping[i]) if i == j else 0.0) for j in range(nv)] for i in range(nv)]
+                factor = spd_factor(token, M)
+            qacc = jnp.stack(spd_solve(token, factor, M, [linalg.unstack(force)])[0])
         dq_next = dq + self.dt * qacc
         return (obs.qpos + self.dt * dq_next, dq_next), qacc, f_ext
