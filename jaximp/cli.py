@@ -3,6 +3,8 @@
   jaximp info [ARM]            model summary
   jaximp simulate [options]    the original's scenario (or yours): results, metrics, figures
   jaximp tune [options]        gradient tuning of K and B on the default scenario
+  jaximp sweep [options]       a K x B grid (or a Latin hypercube) of gain scales: table, figures, best gains
+  jaximp animate RESULT.npz... the arm moving through one or several saved runs, as a GIF (or MP4)
 """
 
 from __future__ import annotations
@@ -19,7 +21,11 @@ from jaximp.errors import JaximpError
 CACHE_HELP = "compile from scratch: no persistent compilation cache (also: JAXIMP_NO_CACHE=1)"
 SIMULATE_KEYS = {
     "arm", "law", "gains", "scene", "f_ext", "f_ext_wrench", "f_ext_t0", "f_ext_t1", "duration", "dt",
-    "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature", "substeps",
+    "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature", "substeps", "animate",
+}
+SWEEP_KEYS = {
+    "arm", "armature", "law", "gains", "scene", "duration", "dt", "substeps", "saturation", "dead_zone", "delay",
+    "k_scale", "b_scale", "lhs", "seed", "metric", "x64", "out",
 }
 
 
@@ -56,7 +62,7 @@ def write_gains(path, gains) -> None:
     Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def _read_config(path) -> dict:
+def _read_config(path, known: set) -> dict:
     path = Path(path)
     if not path.is_file():
         raise JaximpError(f"no config file at {str(path)!r}")
@@ -69,9 +75,9 @@ def _read_config(path) -> dict:
             data = json.loads(path.read_text())
     except Exception as exc:
         raise JaximpError(f"config file {path} could not be read: {exc}") from exc
-    unknown = set(data) - SIMULATE_KEYS
+    unknown = set(data) - known
     if unknown:
-        raise JaximpError(f"config file {path} has unknown keys {sorted(unknown)}; known keys: {sorted(SIMULATE_KEYS)}")
+        raise JaximpError(f"config file {path} has unknown keys {sorted(unknown)}; known keys: {sorted(known)}")
     return data
 
 
@@ -83,20 +89,36 @@ def _precision(args) -> None:
         jax.config.update("jax_enable_x64", True)
 
 
+def _arm(args):
+    from jaximp import scenario
+    from jaximp.arm import load_arm
+
+    return scenario.default_arm() if args.arm is None else load_arm(args.arm, armature=args.armature)
+
+
+def _scenario(args):
+    from jaximp import scenario
+
+    make = scenario.wall if args.scene == "wall" else scenario.default
+    return make(_arm(args), args.duration, args.dt)
+
+
+def _actuator(args):
+    from jaximp.actuator import Actuator
+
+    return Actuator(saturation=None if args.saturation == "none" else args.saturation, dead_zone=args.dead_zone, delay=args.delay)
+
+
 def _simulate(args) -> int:
     _precision(args)
     import jax
 
-    from jaximp import actuator, external, health_check, metrics, plots, scenario
-    from jaximp.arm import load_arm
+    from jaximp import external, health_check, metrics, plots, scenario
     from jaximp.simulate import simulate
     from jaximp.trajectory import quintic
 
-    arm = scenario.default_arm() if args.arm is None else load_arm(args.arm, armature=args.armature)
-    if args.scene == "wall":
-        sc = scenario.wall(arm, args.duration, args.dt)
-    else:
-        sc = scenario.default(arm, args.duration, args.dt)
+    sc = _scenario(args)
+    arm = sc.arm
     reference = sc.reference
     if args.start is not None or args.end is not None:
         reference = quintic(args.start or scenario.START, args.end or scenario.END, args.duration, args.dt)
@@ -105,9 +127,7 @@ def _simulate(args) -> int:
     if args.f_ext != "none":
         t1 = args.f_ext_t1 if args.f_ext == "ramp" else args.f_ext_t1 - args.f_ext_t0
         f_ext = external.PROFILES[args.f_ext](reference.time, args.f_ext_wrench, args.f_ext_t0, t1)
-    act = actuator.Actuator(
-        saturation=None if args.saturation == "none" else args.saturation, dead_zone=args.dead_zone, delay=args.delay
-    )
+    act = _actuator(args)
     out = Path(args.out)
     print(f"jaximp simulate: {arm.name}, law {args.law}, {len(reference)} steps of {args.dt * 1e3:g} ms, scene {args.scene}")
     start = time.perf_counter()
@@ -126,13 +146,19 @@ def _simulate(args) -> int:
     (out / "metrics.json").write_text(json.dumps(values, indent=2) + "\n")
     write_gains(out / "gains.json", gains)
     figures = plots.save_standard_figures(result, gains, out)
+    written = "result.npz, result.mat, metrics.json, gains.json, health.txt"
+    if args.animate:
+        from jaximp import animation
+
+        animation.save(animation.animate(result, arm, scene=sc.wall), out / "move.gif")
+        written += ", move.gif"
     health = health_check(result)
     (out / "health.txt").write_text(health + "\n")
     print(health)
     print()
     for name, value in values.items():
         print(f"{name:<26}{value:.6g}" if isinstance(value, float) else f"{name:<26}{value}")
-    print(f"\nwrote result.npz, result.mat, metrics.json, gains.json, health.txt and {len(figures)} figures to {out}/")
+    print(f"\nwrote {written} and {len(figures)} figures to {out}/")
     return 1 if result.diverged else 0
 
 
@@ -177,6 +203,76 @@ def _tune(args) -> int:
     return 0
 
 
+def _sweep(args) -> int:
+    _precision(args)
+    import numpy as np
+
+    from jaximp import plots, sampling
+    from jaximp.control import Gains
+    from jaximp.sweeping import sweep
+
+    sc = _scenario(args)
+    base = read_gains(args.gains) if args.gains else sc.gains
+    K0, B0 = (np.diagonal(np.asarray(m)) for m in base.matrices())
+    (k_lo, k_hi, k_n), (b_lo, b_hi, b_n) = args.k_scale, args.b_scale
+    for name, (lo, hi, n) in (("--k-scale", args.k_scale), ("--b-scale", args.b_scale)):
+        if not (0 < lo <= hi and n >= 1 and n == int(n)):
+            raise JaximpError(f"{name} takes LO HI N with 0 < LO <= HI and a whole N >= 1, got {lo:g} {hi:g} {n:g}")
+    if args.lhs:
+        settings = sampling.latin_hypercube(args.lhs, np.outer(K0, [k_lo, k_hi]), np.outer(B0, [b_lo, b_hi]), seed=args.seed, F_d=base.F_d)
+        design = f"a Latin hypercube of {args.lhs} settings"
+    else:
+        k_factors, b_factors = np.geomspace(k_lo, k_hi, int(k_n)), np.geomspace(b_lo, b_hi, int(b_n))
+        settings = sampling.scaled_grid(K0, B0, k_factors, b_factors, F_d=base.F_d)
+        design = f"a {int(k_n)} x {int(b_n)} grid of K and B scales"
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    state = out / "sweep.npz"
+    if state.exists() and not args.resume:
+        state.unlink()  # a fresh run; --resume continues it
+    elif args.resume and not state.exists():
+        raise JaximpError(f"--resume: no saved sweep at {state}")
+    print(f"jaximp sweep: {sc.arm.name}, law {args.law}, scene {args.scene}, {design}, {len(sc.reference)} steps each")
+    table = sweep(sc.arm, sc.reference, settings, law=args.law, scene=sc.wall, actuator=_actuator(args), dt=args.dt,
+                  substeps=args.substeps, progress=True, save_to=state)
+    table.save(out / "sweep.csv")
+    written = ["sweep.csv", "sweep.npz", "pareto.png"]
+    plots.pareto_front(table, y=args.metric).savefig(out / "pareto.png", dpi=90)
+    if not args.lhs:
+        plots.sweep_heatmaps(table, k_factors, b_factors).savefig(out / "heatmaps.png", dpi=90)
+        written.append("heatmaps.png")
+    stable = int((~table.diverged).sum())
+    print(f"{len(table)} settings, {stable} stable, {len(table) - stable} diverged, {table.wall_time:.1f} s")
+    if stable:
+        best = table.best(args.metric)
+        # The sampled matrices are diagonal: written as diagonals, as a user would type them.
+        K, B = (np.diagonal(np.asarray(m)[best]) for m in table.gains.matrices())
+        write_gains(out / "gains.json", Gains(K=K, B=B, F_d=base.F_d))
+        written.append("gains.json")
+        short = lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]"  # noqa: E731
+        print(f"best {args.metric}: {table.metrics[args.metric][best]:.6g} at K = {short(K)}, B = {short(B)}")
+    print(f"wrote {', '.join(written)} to {out}/")
+    return 0 if stable else 1
+
+
+def _animate(args) -> int:
+    from jaximp import animation
+    from jaximp.result import load_result
+
+    arm = _arm(args)
+    results = [load_result(p) for p in args.results]
+    titles = args.titles or ([Path(p).parent.name or Path(p).stem for p in args.results] if len(results) > 1 else None)
+    out = Path(args.out)
+    if args.renderer == "mujoco":
+        if len(results) > 1:
+            raise JaximpError("--renderer mujoco draws one run; pass one result")
+        animation.render(results[0], arm, out, fps=args.fps, speed=args.speed)
+    else:
+        animation.save(animation.animate(results, arm, fps=args.fps, speed=args.speed, titles=titles), out)
+    print(f"wrote {out}")
+    return 0
+
+
 def _floats6(text: str):
     values = [float(v) for v in text.replace(",", " ").split()]
     if len(values) != 6:
@@ -184,8 +280,24 @@ def _floats6(text: str):
     return values
 
 
+def _run_options(parser, gains_help: str) -> None:
+    """The options of a closed-loop run that ``simulate`` and ``sweep`` share."""
+    parser.add_argument("--config", help="TOML or JSON file holding any of these options (command line wins)")
+    parser.add_argument("--arm", help="MJCF/URDF file or bundled name (default: PUMA 560 with motor inertia)")
+    parser.add_argument("--armature", action="store_true", help="with --arm: add the model's jaximp_armature")
+    parser.add_argument("--law", choices=["jt", "full"], default="jt")
+    parser.add_argument("--gains", help=gains_help)
+    parser.add_argument("--scene", choices=["none", "wall"], default="none", help="wall: slide along a table pressing 10 N")
+    parser.add_argument("--duration", type=float, default=5.0, help="s (default 5)")
+    parser.add_argument("--dt", type=float, default=1e-3, help="control period, s (default 0.001)")
+    parser.add_argument("--substeps", type=int, default=1, help="physics steps per control period (default 1)")
+    parser.add_argument("--saturation", choices=["clip", "smooth", "none"], default="clip")
+    parser.add_argument("--dead-zone", type=float, default=0.0, help="N m")
+    parser.add_argument("--delay", type=int, default=0, help="transport delay in control periods")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``jaximp`` command line: ``info``, ``simulate`` and ``tune``."""
+    """The ``jaximp`` command line: ``info``, ``simulate``, ``tune``, ``sweep`` and ``animate``."""
     parser = argparse.ArgumentParser(prog="jaximp", description="Differentiable, batched impedance control on JAX and MuJoCo MJX.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -196,25 +308,15 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_info)
 
     sim = sub.add_parser("simulate", help="run the closed loop and write results and figures")
-    sim.add_argument("--config", help="TOML or JSON file holding any of these options (command line wins)")
-    sim.add_argument("--arm", help="MJCF/URDF file or bundled name (default: PUMA 560 with motor inertia)")
-    sim.add_argument("--armature", action="store_true", help="with --arm: add the model's jaximp_armature")
-    sim.add_argument("--law", choices=["jt", "full"], default="jt")
-    sim.add_argument("--gains", help="JSON file with K, B (and optionally F_d) as lists")
-    sim.add_argument("--scene", choices=["none", "wall"], default="none", help="wall: slide along a table pressing 10 N")
+    _run_options(sim, "JSON file with K, B (and optionally F_d) as lists")
     sim.add_argument("--f-ext", choices=["none", "step", "ramp", "pulse"], default="none", help="external wrench profile")
     sim.add_argument("--f-ext-wrench", type=_floats6, default=[0, 0, -10, 0, 0, 0], help="its wrench, 6 numbers (N, N m)")
     sim.add_argument("--f-ext-t0", type=float, default=2.0, help="profile start time (s)")
     sim.add_argument("--f-ext-t1", type=float, default=2.5, help="ramp end / pulse end time (s)")
     sim.add_argument("--start", type=_floats6, help="start pose x y z roll pitch yaw (m, rad)")
     sim.add_argument("--end", type=_floats6, help="end pose x y z roll pitch yaw (m, rad)")
-    sim.add_argument("--duration", type=float, default=5.0, help="s (default 5)")
-    sim.add_argument("--dt", type=float, default=1e-3, help="control period, s (default 0.001)")
-    sim.add_argument("--substeps", type=int, default=1, help="physics steps per control period (default 1)")
-    sim.add_argument("--saturation", choices=["clip", "smooth", "none"], default="clip")
-    sim.add_argument("--dead-zone", type=float, default=0.0, help="N m")
-    sim.add_argument("--delay", type=int, default=0, help="transport delay in control periods")
     sim.add_argument("--x64", action="store_true", help="run in float64")
+    sim.add_argument("--animate", action="store_true", help="also write OUT/move.gif, the arm moving through the run")
     sim.add_argument("--out", default="jaximp-out", help="output folder (default ./jaximp-out)")
     sim.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
     sim.set_defaults(func=_simulate)
@@ -238,12 +340,40 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--out", default="jaximp-tune", help="output folder (default ./jaximp-tune)")
     tun.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
     tun.set_defaults(func=_tune)
+
+    swp = sub.add_parser("sweep", help="run a grid (or Latin hypercube) of K and B scales; table, figures, best gains")
+    _run_options(swp, "JSON file of the gains the scales multiply (default: the scenario's)")
+    swp.add_argument("--k-scale", type=float, nargs=3, default=[0.1, 10.0, 8], metavar=("LO", "HI", "N"),
+                     help="factors on every stiffness: N log-spaced from LO to HI (default 0.1 10 8)")
+    swp.add_argument("--b-scale", type=float, nargs=3, default=[0.1, 10.0, 8], metavar=("LO", "HI", "N"),
+                     help="factors on every damping (default 0.1 10 8)")
+    swp.add_argument("--lhs", type=int, default=0, metavar="N",
+                     help="instead of the grid, N settings from a Latin hypercube over the 12 gains within those scales")
+    swp.add_argument("--seed", type=int, default=0, help="seed of --lhs")
+    swp.add_argument("--metric", default="rms_position_error", help="metric that picks the best setting")
+    swp.add_argument("--resume", action="store_true", help="continue an interrupted sweep from OUT/sweep.npz")
+    swp.add_argument("--x64", action="store_true")
+    swp.add_argument("--out", default="jaximp-sweep", help="output folder (default ./jaximp-sweep)")
+    swp.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
+    swp.set_defaults(func=_sweep)
+
+    ani = sub.add_parser("animate", help="draw the arm moving through saved runs (side by side) as a GIF or MP4")
+    ani.add_argument("results", nargs="+", help="result.npz / .mat files of runs on the same arm")
+    ani.add_argument("--arm", help="the arm they ran on (default: PUMA 560)")
+    ani.add_argument("--armature", action="store_true", help=argparse.SUPPRESS)
+    ani.add_argument("--out", default="move.gif", help="output .gif or .mp4 (mp4 needs ffmpeg; default move.gif)")
+    ani.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
+    ani.add_argument("--speed", type=float, default=1.0, help="seconds of the run per second of animation (default 1)")
+    ani.add_argument("--titles", nargs="+", help="one title per result (default: their folder names)")
+    ani.add_argument("--renderer", choices=["matplotlib", "mujoco"], default="matplotlib",
+                     help="mujoco: MuJoCo's own renderer (needs MUJOCO_GL=egl or osmesa), one run, GIF only")
+    ani.set_defaults(func=_animate)
     return parser
 
 
 def _apply_config(parser, args, argv) -> None:
     """Options from --config, unless given on the command line."""
-    config = _read_config(args.config)
+    config = _read_config(args.config, SWEEP_KEYS if args.command == "sweep" else SIMULATE_KEYS)
     defaults = vars(parser.parse_args([args.command]))
     for key, value in config.items():
         if getattr(args, key) == defaults.get(key):
@@ -273,7 +403,7 @@ def main(argv=None) -> int:
     """Run the command line; bad input prints its message (no traceback) and returns 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("simulate", "tune"):
+    if args.command in ("simulate", "tune", "sweep"):
         _all_cores()
         _warm_starts(args)
     try:

@@ -16,6 +16,7 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from jaximp import compile as _compile
 from jaximp import devices as _devices
@@ -236,8 +237,8 @@ def sweep(
       keep: ``"metrics"``, or ``"trajectories"`` to also return every ``stride``-th sample.
       devices: how many of this process's devices (``jax.local_devices()``) to shard across
         (default all; under ``jax.distributed`` each process sweeps its own settings).
-      progress: a progress line per chunk on stderr (default: when stderr is a terminal), or a
-        callable ``progress(done, total)`` called after each chunk.
+      progress: a progress bar on stderr, advanced per chunk (default: when stderr is a
+        terminal), or a callable ``progress(done, total)`` called after each chunk.
       save_to: a ``.npz`` path. The settings finished so far are written there atomically after
         every chunk, so an interrupted sweep loses at most one chunk; called again with the same
         arguments, ``sweep`` continues from that file (and checks that it holds the same sweep).
@@ -315,8 +316,6 @@ def sweep(
     report = progress if callable(progress) else (lambda done, total: None)
     if progress is None:
         progress = sys.stderr.isatty()
-    log = (lambda msg: print(msg, file=sys.stderr)) if progress is True else (lambda msg: None)
-    log(f"sweep: {n} settings, {T} steps, ~{per_bytes / 1e6:.1f} MB per setting -> chunks of {chunk} on {n_dev} device(s)")
 
     names = tuple(metrics)
     F_d_metric = config.wall is not None
@@ -334,8 +333,9 @@ def sweep(
         earlier = _resume(save_to, fp, n)
         if earlier is not None:
             outputs.append(earlier)
-            log(f"sweep: resuming from {save_to}, {len(earlier['diverged'])}/{n} settings done")
     done = len(outputs[0]["diverged"]) if outputs else 0
+    bar = tqdm(total=n, initial=done, desc="sweep", unit="setting", disable=progress is not True, file=sys.stderr,
+               postfix=f"{T} steps each, chunks of {chunk} on {n_dev} device(s)")
     start = time.perf_counter()
     for lo in range(done, n, chunk):
         idx = np.arange(lo, lo + chunk)
@@ -353,8 +353,9 @@ def sweep(
         if save_to is not None:
             partial = _table(jax.tree_util.tree_map(lambda a: a[:done], gains_np), outputs, 0.0)
             partial._save_npz(save_to, fingerprint=np.array(fp), total=np.array(n))
-        log(f"sweep: {done}/{n} settings, {time.perf_counter() - start:.1f} s")
+        bar.update(valid)
         report(done, n)
+    bar.close()
     return _table(gains_np, outputs, time.perf_counter() - start)
 
 

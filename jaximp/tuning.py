@@ -19,6 +19,7 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from jaximp import compile as _compile
 from jaximp import devices as _devices
@@ -199,8 +200,9 @@ def tune(
       truncation: optional truncated backpropagation window (steps).
       patience: stop when the best loss has not improved by ``min_improvement`` (relative) for
         this many steps.
-      progress: a line per step (loss, best, gradient norm) on stderr; default when a terminal.
-        Or a callable ``progress(step, steps, best_loss)`` called after each step.
+      progress: a progress bar on stderr showing the loss, the best loss and the gradient norm
+        (default: when stderr is a terminal), or a callable ``progress(step, steps, best_loss)``
+        called after each step.
       save_to: a ``.npz`` path where the run's state (parameters, optimiser state, best so far,
         histories) is written atomically every ``save_every`` steps and at the end. Called again
         with the same arguments (and optimiser), ``tune`` resumes from it, after checking that it
@@ -314,6 +316,7 @@ def tune(
         _RunState(theta, opt_state, best_theta, best_loss, losses, norms, Ks, Bs, nonfinite, since_best,
                   time.perf_counter() - started).save(save_to, fp)
 
+    bar = tqdm(total=steps, initial=len(losses), desc="tune", unit="step", disable=not progress, file=sys.stderr)
     for k in range(len(losses), steps):
         if patience and since_best >= patience:
             break
@@ -334,9 +337,10 @@ def tune(
         Bs.append(diag(np.asarray(gains_now.B)))
         if save_to is not None and (k + 1) % save_every == 0:
             save()
-        if progress:
-            print(f"tune: step {k + 1}/{steps}  loss {loss.min():.6g}  best {best_loss.min():.6g}  |grad| {norm[np.argmin(loss)]:.3g}", file=sys.stderr)
+        bar.set_postfix(loss=f"{loss.min():.4g}", best=f"{best_loss.min():.4g}", grad=f"{norm[np.argmin(loss)]:.3g}", refresh=False)
+        bar.update()
         report(k + 1, steps, float(best_loss.min()))
+    bar.close()
     if save_to is not None:
         save()
     wall_time = time.perf_counter() - started

@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import numpy as np
+
 from jaximp.cli import main
 from jaximp.compile import CACHE_ENV
 
@@ -98,3 +100,54 @@ def test_second_simulate_loads_its_programs_from_the_compilation_cache(tmp_path)
     assert sorted(p.name for p in cache.iterdir()) == first
     run("--duration", "0.25", "--no-cache")  # other shapes, compiled afresh and not kept
     assert sorted(p.name for p in cache.iterdir()) == first
+
+
+def test_sweep_writes_table_figures_and_best_gains(tmp_path, capsys):
+    import csv
+
+    from jaximp.cli import read_gains
+
+    out = tmp_path / "sweep"
+    args = ["sweep", "--duration", "0.2", "--k-scale", "0.5", "2", "2", "--b-scale", "1", "1", "2", "--out", str(out)]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "a 2 x 2 grid of K and B scales" in printed and "4 settings, 4 stable" in printed
+    for name in ("sweep.csv", "sweep.npz", "heatmaps.png", "pareto.png", "gains.json"):
+        assert (out / name).is_file(), name
+    with open(out / "sweep.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 and {float(r["K0"]) for r in rows} == {50.0, 200.0}
+    best = min(rows, key=lambda r: float(r["rms_position_error"]))
+    gains = read_gains(out / "gains.json")
+    assert np.allclose(np.asarray(gains.K)[0], float(best["K0"]))
+    # The best gains are what simulate --gains reads.
+    assert main(["simulate", "--duration", "0.2", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0
+    # --resume finds the finished sweep and has nothing left to run.
+    assert main(args + ["--resume"]) == 0
+    assert main(["sweep", "--resume", "--out", str(tmp_path / "never")]) == 2
+    assert "--resume: no saved sweep at" in capsys.readouterr().err
+    assert main(["sweep", "--k-scale", "2", "1", "3", "--out", str(tmp_path / "bad")]) == 2
+    assert "--k-scale takes LO HI N with 0 < LO <= HI" in capsys.readouterr().err
+
+
+def test_sweep_latin_hypercube_skips_the_grid_figure(tmp_path, capsys):
+    out = tmp_path / "lhs"
+    assert main(["sweep", "--duration", "0.2", "--lhs", "4", "--out", str(out)]) == 0
+    assert "a Latin hypercube of 4 settings" in capsys.readouterr().out
+    assert (out / "pareto.png").is_file() and (out / "gains.json").is_file() and not (out / "heatmaps.png").exists()
+
+
+def test_simulate_animate_and_the_animate_command(tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "0.2", "--animate", "--out", str(out)]) == 0
+    assert "move.gif" in capsys.readouterr().out
+    with Image.open(out / "move.gif") as gif:
+        assert gif.n_frames == 6  # 0.2 s at 25 frames per second, both ends
+    pair = tmp_path / "pair.gif"
+    assert main(["animate", str(out / "result.npz"), str(out / "result.npz"), "--fps", "10", "--out", str(pair)]) == 0
+    with Image.open(pair) as gif:
+        assert gif.n_frames == 3
+    assert main(["animate", str(tmp_path / "missing.npz")]) == 2
+    assert "jaximp animate: error:" in capsys.readouterr().err
