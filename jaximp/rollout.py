@@ -3,11 +3,12 @@ scans it over a reference. Nothing here is jitted; :mod:`jaximp.simulate` is the
 
 One control period (default 1 ms; see :mod:`jaximp.engines` for the physics):
   1. the engine observes the state (pose, Jacobian, bias forces, and what the law needs);
-  2. the law gives the commanded torque (from a noisy observation when sensor noise is on);
-  3. the actuator chain (delay, dead zone, saturation) gives the applied torque;
-  4. the engine advances with that torque and the external wrench at the end effector
-     (and the wall's contact force, if there is one), by semi-implicit Euler: one physics step,
-     or ``substeps`` steps of ``dt / substeps`` under the same torque.
+  2. the law gives the commanded torque, from the measured joints when the sensors are not ideal
+     (noise, encoder resolution, filtered velocity: :mod:`jaximp.actuator`);
+  3. the actuator chain (delay, dead zone, saturation, motor lag) gives the motor torque;
+  4. the engine advances with that torque less the joints' friction and with the external wrench
+     at the end effector (and the wall's contact force, if there is one), by semi-implicit Euler:
+     one physics step, or ``substeps`` steps of ``dt / substeps`` under the same motor torque.
 A step whose new state is not finite or moves faster than ``max_speed`` marks the run diverged;
 from then on the state is frozen, so the arrays hold the last finite sample, never NaN.
 """
@@ -18,9 +19,11 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaximp import actuator as act
 from jaximp import control, kinematics, scene
+from jaximp.errors import JaximpError
 from jaximp.observation import Needs, condition_number
 from jaximp.result import Result
 
@@ -54,19 +57,31 @@ class SimConfig:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Carry:
-    """Scan state: the engine's state, the delay buffer ``(delay, nv)``, divergence bookkeeping."""
+    """Scan state: the engine's state, the delay buffer ``(delay, nv)``, the sensor's state (last
+    measured q and velocity estimate, ``(nv,)`` each), the motor torque ``(nv,)``, divergence
+    bookkeeping."""
 
     state: object
     buffer: jax.Array
+    sensor: tuple
+    motor: jax.Array
     alive: jax.Array
     diverged_step: jax.Array
 
 
 def initial_carry(engine, config: SimConfig, q0, dq0) -> Carry:
-    """The scan carry at ``q0, dq0 (nv,)``: engine state, an empty delay buffer, no divergence."""
+    """The scan carry at ``q0, dq0 (nv,)``: engine state, an empty delay buffer, the sensor at
+    rest on ``q0``, no motor torque, no divergence."""
+    nv = q0.shape[0]
+    for name in ("coulomb", "viscous"):
+        if np.size(getattr(config.actuator, name)) not in (1, nv):
+            raise JaximpError(f"Actuator {name} has {np.size(getattr(config.actuator, name))} values for {nv} joints: "
+                              "give one for every joint, or one per joint")
     return Carry(
         state=engine.init(q0, dq0),
-        buffer=jnp.zeros((config.actuator.delay, q0.shape[0]), q0.dtype),
+        buffer=jnp.zeros((config.actuator.delay, nv), q0.dtype),
+        sensor=act.initial_sensor(config.actuator, q0, dq0),
+        motor=jnp.zeros(nv, q0.dtype),
         alive=jnp.array(True),
         diverged_step=jnp.array(-1, jnp.int32),
     )
@@ -79,22 +94,30 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     needs = control.needs(config.law, engine.arm.nv)
     # The step index is the same for every setting of a vmapped sweep: a token for the engine.
     token = k >= 0
+    actuator = config.actuator
+    period = engine.dt * config.substeps
     obs, work = engine.observe(carry.state, needs, token)
-    if config.actuator.noisy:
-        q_meas, dq_meas = act.sensor_noise(config.actuator, key, k, obs.qpos, obs.qvel)
+    sensor = carry.sensor
+    if actuator.measured:
+        q_meas, dq_meas, sensor = act.measure(actuator, key, k, obs.qpos, obs.qvel, carry.sensor, period)
         seen, _ = engine.observe(engine.with_state(carry.state, q_meas, dq_meas), needs, token)
     else:
         seen = obs
     tau_cmd = control.torque(seen, ref, gains, config.law, rest, token)
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
-    tau, buffer = act.apply(config.actuator, carry.buffer, tau_cmd, limit)
-    next_state, qacc, F_ext = engine.advance(work, obs, tau, f_ext, token)
+    tau, buffer = act.apply(actuator, carry.buffer, tau_cmd, limit)
+    tau = act.motor(actuator, carry.motor, tau, period)
+
+    def joint_torque(dq):
+        return tau - act.friction(actuator, dq) if actuator.has_friction else tau
+
+    next_state, qacc, F_ext = engine.advance(work, obs, joint_torque(obs.qvel), f_ext, token)
     if config.substeps > 1:
-        # The rest of the period under the same torque (zero-order hold); the sample keeps the
-        # period's first physics step (its acceleration and contact force).
+        # The rest of the period under the same motor torque (zero-order hold); the sample keeps
+        # the period's first physics step (its acceleration and contact force).
         def substep(state, _):
             o, w = engine.observe(state, Needs(), token)
-            return engine.advance(w, o, tau, f_ext, token)[0], None
+            return engine.advance(w, o, joint_torque(o.qvel), f_ext, token)[0], None
 
         next_state, _ = jax.lax.scan(substep, next_state, None, length=config.substeps - 1)
 
@@ -121,7 +144,7 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
         e=kinematics.pose_error(p_d, R_d, obs.position, obs.rotation),
         J=obs.jacobian,
     )
-    return Carry(new_state, buffer, alive, diverged_step), sample
+    return Carry(new_state, buffer, sensor, tau, alive, diverged_step), sample
 
 
 def rollout(

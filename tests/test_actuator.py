@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaximp
 from jaximp import Actuator, JaximpError
 from jaximp import actuator as act
 
@@ -69,8 +70,87 @@ def test_sensor_noise_is_seeded():
         (dict(dead_zone=-1.0), "dead_zone must be >= 0"),
         (dict(delay=1.5), "delay must be a non-negative whole number"),
         (dict(noise_q=-0.1), "sensor noise must be >= 0"),
+        (dict(quantization=-1e-4), "quantization must be an encoder resolution >= 0"),
+        (dict(velocity_filter=0.0), "velocity_filter must be a cutoff frequency > 0 Hz"),
+        (dict(motor_lag=-1e-3), "motor_lag must be a time constant >= 0 s"),
+        (dict(coulomb=(1.0, -2.0)), "coulomb friction must be >= 0"),
+        (dict(viscous=-1.0), "viscous friction must be >= 0"),
+        (dict(coulomb_speed=0.0), "coulomb_speed must be > 0"),
     ],
 )
 def test_actuator_bad_input(kwargs, message):
     with pytest.raises(JaximpError, match=message):
         Actuator(**kwargs)
+
+
+def test_encoder_rounds_with_a_straight_through_derivative():
+    q = jnp.array([0.123456, -0.5])
+    np.testing.assert_allclose(act.quantize(q, 1e-3), [0.123, -0.5], atol=1e-12)
+    np.testing.assert_allclose(jax.grad(lambda q: jnp.sum(act.quantize(q, 1e-3) * jnp.array([2.0, 3.0])))(q), [2.0, 3.0])
+
+
+def test_velocity_filter_estimates_a_constant_speed_and_lags_a_step():
+    a = Actuator(velocity_filter=50.0)
+    period, v = 1e-3, 0.7
+    sensor = act.initial_sensor(a, jnp.zeros(1), jnp.zeros(1))
+    estimates = []
+    for k in range(1, 200):
+        _, dq, sensor = act.measure(a, None, k, jnp.array([v * k * period]), jnp.zeros(1), sensor, period)
+        estimates.append(float(dq[0]))
+    # First-order low-pass of a step in the finite difference: 1 - exp(-2 pi f t).
+    n = np.arange(1, 200)
+    np.testing.assert_allclose(estimates, v * (1 - np.exp(-2 * np.pi * 50.0 * period * n)), rtol=1e-5)
+
+
+def test_motor_lag_step_response_and_friction_opposing_motion():
+    a = Actuator(motor_lag=2e-3)
+    tau, out = jnp.zeros(1), []
+    for _ in range(10):
+        tau = act.motor(a, tau, jnp.array([5.0]), 1e-3)
+        out.append(float(tau[0]))
+    np.testing.assert_allclose(out, 5.0 * (1 - np.exp(-np.arange(1, 11) * 1e-3 / 2e-3)), rtol=1e-6)
+    f = Actuator(coulomb=(2.0, 0.5), viscous=0.1, coulomb_speed=0.01)
+    dq = jnp.array([0.5, -0.5])
+    torque = act.friction(f, dq)
+    np.testing.assert_allclose(torque, [2.0 * np.tanh(50) + 0.05, -0.5 * np.tanh(50) - 0.05], rtol=1e-6)
+    assert float(act.friction(f, jnp.zeros(2))[0]) == 0.0  # smooth through zero, no stiction jump
+
+
+def test_realistic_plant_reads_the_arms_published_friction(puma, planar):
+    a = Actuator.realistic(puma)
+    assert a.delay == 1 and a.velocity_filter == 50.0 and a.motor_lag == 5e-4 and a.saturation == "smooth"
+    np.testing.assert_allclose(a.coulomb[:3], [25.984, 10.620, 6.3642])
+    np.testing.assert_allclose(a.viscous[:3], [5.8018, 9.4969, 3.9804])
+    assert Actuator.realistic(planar).coulomb == 0.0 and Actuator.realistic(planar, delay=2).delay == 2
+    hash(a)  # static: part of the compiled program
+
+
+def test_friction_dissipates_energy_and_per_joint_values_are_checked(planar):
+    """With the law's torque only compensating gravity (zero gains), the arm coasts: its kinetic
+    energy stays (to integration error) without friction and falls with it."""
+    import mujoco
+
+    from test_tune import Q0, planar_reference
+
+    ref = planar_reference(planar, 0.3)
+    gains = jaximp.Gains(K=np.full(6, 1e-9), B=np.full(6, 1e-9))
+    m, d = planar.mj_model, mujoco.MjData(planar.mj_model)
+
+    def energy(r):
+        out = []
+        for q, dq in zip(r.q[::50], r.dq[::50]):
+            d.qpos[:], d.qvel[:] = q, dq
+            mujoco.mj_forward(m, d)
+            Mdq = np.zeros(m.nv)
+            mujoco.mj_mulM(m, d, Mdq, dq)
+            out.append(0.5 * dq @ Mdq)
+        return np.array(out)
+
+    run = lambda a: jaximp.simulate(planar, ref, gains, q0=Q0, dq0=np.array([1.0, -1.0]), actuator=a,  # noqa: E731
+                                    law_config=jaximp.LawConfig(compensation="gravity")).numpy()
+    free = energy(run(Actuator(saturation=None)))
+    rubbing = energy(run(Actuator(saturation=None, coulomb=0.05, viscous=(0.02, 0.01))))
+    np.testing.assert_allclose(free, free[0], rtol=0.02)
+    assert np.all(np.diff(rubbing) < 0) and rubbing[-1] < 0.9 * free[-1]
+    with pytest.raises(JaximpError, match="coulomb has 3 values for 2 joints"):
+        run(Actuator(coulomb=(1.0, 1.0, 1.0)))

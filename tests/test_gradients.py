@@ -153,3 +153,23 @@ def test_derivative_staging_follows_the_compiler_options():
     with _compile.staged_derivatives(True):
         jaximp.jit(probe)(3.0)
     assert seen == [True, False, True]
+
+
+def test_gradient_through_the_realistic_plant(planar, x64):
+    """Delay, filtered finite-difference velocity, motor lag, smooth saturation and joint friction
+    are differentiable: the gradient matches central differences. The encoder's rounding has a
+    straight-through derivative (finite; finite differences of a staircase are not a reference)."""
+    ref = planar_reference(planar, (T - 1) * 1e-3)
+    K0, B0 = np.array([60.0, 60, 60, 5, 5, 5]), np.array([6.0, 6, 6, 0.5, 0.5, 0.5])
+    smooth = jaximp.Actuator.realistic(planar, quantization=0.0, coulomb=0.3, viscous=(0.05, 0.02), coulomb_speed=0.5)
+
+    def loss(s, actuator=smooth):
+        r = jaximp.simulate(planar, ref, jaximp.Gains(K=K0 * s[0], B=B0 * s[1]), q0=Q0, dq0=np.array([0.3, -0.2]),
+                            actuator=actuator)
+        return 1e6 * jnp.mean(jnp.sum(r.e[:, :3] ** 2, -1)) + jnp.sum(r.q[-1] ** 2)
+
+    s = jnp.array([1.0, 1.0])
+    fd = np.array([central_difference(loss, (s,), 0, e) for e in np.eye(2)])
+    np.testing.assert_allclose(np.asarray(jax.jit(jax.grad(loss))(s)), fd, rtol=1e-4)
+    quantized = jax.grad(lambda s: loss(s, dataclasses.replace(smooth, quantization=1e-4)))(s)
+    assert np.all(np.isfinite(np.asarray(quantized))) and np.allclose(quantized, fd, rtol=0.2)

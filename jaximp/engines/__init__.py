@@ -58,4 +58,4 @@ def _make_engine(arm: Arm, dt: float, wall, engine: str, x64: bool):
     if engine == "chain" or (engine == "auto" and chain_covers(arm, wall)):
         return ChainEngine(arm, dt, None if wall is None else PlaneContact.from_wall(arm, wall, dt))
     sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
-    return MjxEngine(sim_arm, put_model(sim_model(sim_arm, dt, wall is not None)))
+    return MjxEngine(sim_arm, put_model(sim_model(sim_arm, dt, wall is not None)), dt)

@@ -47,10 +47,11 @@ def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class MjxEngine:
-    """MJX physics. State: ``mjx.Data``."""
+    """MJX physics. State: ``mjx.Data``. ``dt``: the physics step (s), the model's timestep."""
 
     arm: Arm
     m: mjx.Model
+    dt: float
 
     def init(self, q0, dq0):
         return mjx.make_data(self.m).replace(qpos=q0, qvel=dq0)
