@@ -198,8 +198,11 @@ def _tune(args) -> int:
     for name, fig in (("tune_loss", plots.loss_curve(result)), ("tune_gains", plots.gain_history(result)),
                       ("tune_before_after", plots.before_after(result.before, result.after))):
         fig.savefig(out / f"{name}.png", dpi=100)
+    result.before.save(out / "before.npz")
+    result.after.save(out / "after.npz")
     print(f"RMS position error {before * 1e3:.4g} mm -> {after * 1e3:.4g} mm in {result.steps} steps ({result.wall_time:.1f} s)")
-    print(f"wrote gains.json, history.json, tune_state.npz and 3 figures to {out}/")
+    print(f"wrote gains.json, history.json, tune_state.npz, before.npz, after.npz and 3 figures to {out}/ "
+          f"(jaximp animate {out}/before.npz {out}/after.npz shows them side by side)")
     return 0
 
 
@@ -261,7 +264,10 @@ def _animate(args) -> int:
 
     arm = _arm(args)
     results = [load_result(p) for p in args.results]
-    titles = args.titles or ([Path(p).parent.name or Path(p).stem for p in args.results] if len(results) > 1 else None)
+    # Default titles: the files' names (before.npz, after.npz), or their folders' where the names are alike.
+    stems = [Path(p).stem for p in args.results]
+    titles = args.titles or ((stems if len(set(stems)) == len(stems) else [Path(p).parent.name for p in args.results])
+                             if len(results) > 1 else None)
     out = Path(args.out)
     if args.renderer == "mujoco":
         if len(results) > 1:

@@ -79,6 +79,11 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert resumed["steps"] == 3 and resumed["loss"][:2] == history["loss"]
     # jaximp simulate reads the tuned gains.
     assert main(["simulate", "--duration", "0.3", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0
+    # The before and after runs, side by side, titled by their names.
+    import jaximp
+
+    assert jaximp.load_result(out / "after.npz").q.shape == (201, 6)
+    assert main(["animate", str(out / "before.npz"), str(out / "after.npz"), "--fps", "5", "--out", str(tmp_path / "ba.gif")]) == 0
 
 
 def test_second_simulate_loads_its_programs_from_the_compilation_cache(tmp_path):
