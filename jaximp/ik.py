@@ -1,4 +1,9 @@
-"""Inverse kinematics: damped least squares projected onto the joint limits, with restarts."""
+"""Inverse kinematics: damped least squares projected onto the joint limits, with restarts, then
+bounded least squares (trust-region reflective) where that fails.
+
+DLS clipped at the limits stalls where the solution lies against a limit (the MATLAB package's
+start pose on the PUMA 560 needs q3 within 0.1 rad of one): the bounded solver moves along the
+limit instead."""
 
 from __future__ import annotations
 
@@ -91,6 +96,14 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
     worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
     ok = worst <= tol
     if not ok.any():
+        # The starts DLS got closest with first: each a bounded least-squares solve in C MuJoCo.
+        for i in np.argsort(worst):
+            q[i], err[i] = _bounded_least_squares(arm, p_d, R_d, q[i], lo, hi)
+            worst[i] = max(np.abs(err[i, :3]).max(), np.abs(err[i, 3:]).max())
+            ok[i] = worst[i] <= tol
+            if ok[i]:
+                break
+    if not ok.any():
         best = int(np.argmin(worst))
         raise UnreachablePoseError(
             f"pose (position {np.round(p_d, 4).tolist()} m, rpy "
@@ -100,6 +113,28 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
         )
     candidates = np.flatnonzero(ok)
     return q[candidates[np.argmin(np.linalg.norm(q[candidates] - q_init, axis=1))]]
+
+
+def _bounded_least_squares(arm: Arm, p_d, R_d, q0, lo, hi):
+    """``(q, pose error (6,))`` from scipy's trust-region reflective least squares on the pose
+    error (position; log map of the rotation error) within ``[lo, hi]``, from ``q0``."""
+    import mujoco
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    model, data = arm.mj_model, mujoco.MjData(arm.mj_model)
+
+    def error(q):
+        data.qpos[: arm.nv] = q
+        mujoco.mj_kinematics(model, data)
+        R = data.site_xmat[arm.ee_site_id].reshape(3, 3)
+        return np.concatenate([p_d - data.site_xpos[arm.ee_site_id], Rotation.from_matrix(R_d @ R.T).as_rotvec()])
+
+    # Start strictly inside the box (the solver requires it); DLS may have stopped on a limit.
+    margin = 1e-9 * np.maximum(hi - lo, 1.0)
+    fit = least_squares(error, np.clip(q0, lo + margin, hi - margin), bounds=(lo, hi), method="trf",
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    return fit.x, error(fit.x)
 
 
 def _target(position, rotation_matrix):
