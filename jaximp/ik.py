@@ -92,7 +92,7 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
     rng = np.random.default_rng(seed)
     starts = np.vstack([np.clip(q_init, lo, hi), rng.uniform(lo, hi, size=(restarts, arm.nv))])
     q, err = _batched_ik(arm, x64)(jnp.asarray(p_d), jnp.asarray(R_d), jnp.asarray(starts))
-    q, err = np.asarray(q), np.asarray(err)
+    q, err = np.array(q), np.array(err)
     worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
     ok = worst <= tol
     if not ok.any():

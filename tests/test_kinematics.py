@@ -123,3 +123,32 @@ def test_ik_accepts_a_pose_vector_in_float32(puma):
 def test_ik_bad_input(puma, args, kwargs, error, message):
     with pytest.raises(error, match=message):
         jaximp.solve_ik(puma, *args, **kwargs)
+
+
+def test_ik_reaches_poses_against_the_joint_limits(puma, x64):
+    """Damped least squares clipped at the limits stalls on this pose (two joints 1 mrad inside
+    their limits); the bounded least-squares fallback reaches it."""
+    from jaximp import ik
+
+    q_true = np.array([-2.7915268, 0.89490546, -0.53922172, -1.53976752, 1.27911436, -4.64157581])
+    p, R = (np.asarray(a) for a in kinematics.ee_pose(puma, q_true))
+    lo, hi = ik._finite_range(puma)
+    starts = np.vstack([puma.home, np.random.default_rng(0).uniform(lo, hi, size=(16, 6))])
+    _, err = ik._batched_ik(puma, True)(p, R, starts)
+    assert np.abs(np.asarray(err)).max(axis=1).min() > 1e-3  # DLS alone: no start converges
+    q = jaximp.solve_ik(puma, p, R)
+    p_q, R_q = kinematics.ee_pose(puma, q)
+    np.testing.assert_allclose(p_q, p, atol=1e-9)
+    np.testing.assert_allclose(R_q, R, atol=1e-9)
+    assert np.all(q >= puma.joint_range[:, 0]) and np.all(q <= puma.joint_range[:, 1])
+
+
+def test_the_matlab_start_pose_is_out_of_reach_within_the_limits(puma, x64):
+    """[0.5, 0, 0.3] m with the identity rotation needs q1 and q2 outside their ranges on this model
+    (e.g. q = [-3.446, -1.683, -3.115, 0, -1.485, 3.446]); the error says how close it came."""
+    q_outside = np.array([-3.446, -1.683, -3.115, 0.0, -1.485, 3.446])
+    p, R = kinematics.ee_pose(puma, q_outside)
+    np.testing.assert_allclose(p, [0.5, 0.0, 0.3], atol=2e-3)
+    np.testing.assert_allclose(R, np.eye(3), atol=2e-3)
+    with pytest.raises(jaximp.UnreachablePoseError, match=r"within its joint limits: the best of 17 starts is off by 0\.2"):
+        jaximp.solve_ik(puma, [0.5, 0.0, 0.3, 0.0, 0.0, 0.0])
