@@ -202,7 +202,7 @@ def load_arm(
         bodies = [b.name for b in spec.bodies if b.name and b.name != "world"]
         raise ArmError(
             f"{path} has no end-effector site named {ee_site!r} (sites: {sites}); pass ee_site=... or "
-            f"ee_body=one of {bodies}"
+            f"ee_body=one of {bodies} (on the command line: --ee-site / --ee-body)"
         )
 
     _apply_joint_options(spec, path, armature, friction)

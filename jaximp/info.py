@@ -17,18 +17,25 @@ def summary(arm: Arm) -> str:
       2 bodies, 2 joints, 2 motors
     """
     m = arm.mj_model
-    lines = [f"arm {arm.name!r} from {arm.source}", f"{m.nbody - 1} bodies, {arm.nv} joints, {m.nu} motors", ""]
-    lines.append(f"{'body':<14}{'mass (kg)':>11}")
-    for b in range(1, m.nbody):
-        lines.append(f"{m.body(b).name or f'body{b}':<14}{m.body_mass[b]:>11.4g}")
+    integrator = mujoco.mjtIntegrator(m.opt.integrator).name.removeprefix("mjINT_").lower()
+    lines = [f"arm {arm.name!r} from {arm.source}", f"{m.nbody - 1} bodies, {arm.nv} joints, {m.nu} motors",
+             f"model integrator {integrator}, timestep {m.opt.timestep:g} s (simulate runs its own step with "
+             "semi-implicit Euler, joint limits off)", ""]
+    names = [m.body(b).name or f"body{b}" for b in range(1, m.nbody)]
+    width = max([4, *map(len, names)]) + 2
+    lines.append(f"{'body':<{width}}{'mass (kg)':>11}")
+    for b, name in enumerate(names, start=1):
+        lines.append(f"{name:<{width}}{m.body_mass[b]:>11.4g}")
     lines.append("")
-    lines.append(f"{'joint':<10}{'type':<7}{'lower':>10}{'upper':>10}{'torque limit':>14}  (deg for hinges)")
+    width = max([5, *map(len, arm.joint_names)]) + 2
+    lines.append(f"{'joint':<{width}}{'type':<7}{'lower':>9}{'upper':>9}{'torque limit':>14}{'armature':>10}{'damping':>9}"
+                 f"{'friction':>10}  (deg for hinges; kg m^2, N m s/rad, N m)")
     for i, name in enumerate(arm.joint_names):
         hinge = m.jnt_type[m.dof_jntid[i]] == mujoco.mjtJoint.mjJNT_HINGE
         lo, hi = np.degrees(arm.joint_range[i]) if hinge else arm.joint_range[i]
-        lines.append(
-            f"{name:<10}{'hinge' if hinge else 'slide':<7}{lo:>10.1f}{hi:>10.1f}{arm.torque_limit[i]:>12.4g} N m"
-        )
+        limit = f"{arm.torque_limit[i]:.4g} N m" if np.isfinite(arm.torque_limit[i]) else "none"
+        lines.append(f"{name:<{width}}{'hinge' if hinge else 'slide':<7}{lo:>9.1f}{hi:>9.1f}{limit:>14}"
+                     f"{m.dof_armature[i]:>10.4g}{m.dof_damping[i]:>9.4g}{m.dof_frictionloss[i]:>10.4g}")
     # C MuJoCo in float64: a summary needs exact numbers, not a JAX compile.
     d = mujoco.MjData(m)
     d.qpos[:] = arm.home
