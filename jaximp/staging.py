@@ -23,7 +23,7 @@ from jaximp import linalg
 from jaximp.linalg import is_constant
 
 
-def staged(fn, token, *args, primal: bool = True, tangent=None):
+def staged(fn, token, *args, tangent=None):
     """``fn(*args)``, computed behind ``lax.cond(token, ...)`` when a ``token`` is given.
 
     ``token`` is a traced boolean, True at run time and not batched (the rollout passes
@@ -31,9 +31,7 @@ def staged(fn, token, *args, primal: bool = True, tangent=None):
     ``token=None`` computes ``fn`` plainly. Python numbers among the arguments and results stay
     outside the conditional, so constants keep folding across pieces. The derivative is staged
     where :func:`jaximp.compile.derivatives_staged` says so (decided when ``staged`` is called).
-    With ``primal=False`` only the derivative is staged: for a piece whose plain forward code
-    fuses well (the chain engine's integration step), while its derivative is the part that XLA
-    would duplicate. ``tangent(args, dargs, out) -> dout``, if given, is the derivative to use
+    ``tangent(args, dargs, out) -> dout``, if given, is the derivative to use
     instead of differentiating ``fn`` (trees like ``args`` and ``fn``'s result; constants'
     tangents are ``0.0``); it is linear in ``dargs``, and applies with or without a token.
     """
@@ -69,7 +67,7 @@ def staged(fn, token, *args, primal: bool = True, tangent=None):
 
     @jax.custom_jvp
     def run(token, *xs):
-        return jax.lax.cond(token, inner, zeros, *xs) if primal and token is not None else inner(*xs)
+        return jax.lax.cond(token, inner, zeros, *xs) if token is not None else inner(*xs)
 
     inexact = lambda a: jnp.issubdtype(a.dtype, jnp.inexact)  # noqa: E731  (ints have float0 tangents)
     float0 = lambda a: np.zeros(a.shape, jax.dtypes.float0)  # noqa: E731

@@ -426,12 +426,9 @@ class ChainEngine:
     def advance(self, work, obs: Observation, tau, f_ext, token=None):
         """MuJoCo's Euler: ``(M + dt D) qacc = tau - bias - D dq + J^T F_ext (+ j^T f)``, then
         ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` from the unconstrained
-        acceleration ``M^-1 (...)`` (:mod:`jaximp.engines.contact`). Its derivative is staged (a
-        Cholesky solve whose transpose XLA would otherwise copy into every consumer); the forward
-        fuses well as it is, except the contact's active-set solve, staged on its own."""
-        return self._advance(work, obs, tau, f_ext, token)
-
-    def _advance(self, work, obs: Observation, tau, f_ext, token):
+        acceleration ``M^-1 (...)`` (:mod:`jaximp.engines.contact`). The solves are staged with
+        their own derivative (:func:`jaximp.staging.spd_solve`), and so is the contact's
+        active-set solve; the rest fuses well as it is, forward and in reverse."""
         M, cols, factor, touch = work  # factor: of M, when computed
         nv = self.arm.nv
         damping = self.arm.mj_model.dof_damping
