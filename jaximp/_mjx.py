@@ -9,6 +9,8 @@ import io
 
 import jax
 
+from jaximp.errors import JaximpError
+
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
@@ -18,7 +20,11 @@ def put_model(mj_model) -> "mjx.Model":
     result can be cached and reused across traces. The model goes to this process's first device:
     MJX's default, ``jax.devices()[0]``, belongs to process 0 under ``jax.distributed``."""
     with jax.ensure_compile_time_eval():
-        return mjx.put_model(mj_model, device=jax.local_devices()[0])
+        try:
+            return mjx.put_model(mj_model, device=jax.local_devices()[0])
+        except NotImplementedError as exc:
+            raise JaximpError(f"MJX cannot run this model ({exc} is not implemented in MJX); remove that "
+                              "feature from the model, or use engine='chain' where the fast path covers it") from exc
 
 
 __all__ = ["mjx", "put_model"]

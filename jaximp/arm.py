@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import Sequence
@@ -17,8 +18,10 @@ import jax
 import mujoco
 import numpy as np
 
+from jaximp import model_files
 from jaximp._mjx import mjx, put_model
 from jaximp.errors import ArmError
+from jaximp.model_files import Servo, Welded
 
 BUNDLED = ("puma560", "planar2")
 PAYLOAD_BODY = "jaximp_payload"
@@ -40,6 +43,12 @@ class Arm:
       torque_limit: ``(nv,)`` symmetric joint torque limits (N m); ``inf`` where unlimited.
       home: ``(nv,)`` home configuration (keyframe "home" if the model has one, else ``qpos0``).
       actuator_dof: ``(nu,)`` dof driven by each actuator; ``actuator_gear`` its gear.
+      servos: the file's servos that torque motors replaced (``actuators="replace"``), with
+        their gains and ranges; empty when the file had torque motors.
+      welded: the joints welded off the chain to the end effector (a gripper's fingers) and what
+        was dropped with them (:class:`jaximp.model_files.Welded`).
+      servo_driven: True when the file's servos were kept (``actuators="keep"``): no impedance
+        law can drive such an arm (they command joint torques).
     """
 
     name: str
@@ -55,6 +64,9 @@ class Arm:
     home: np.ndarray
     actuator_dof: np.ndarray
     actuator_gear: np.ndarray
+    servos: tuple[Servo, ...] = ()
+    welded: Welded = Welded()
+    servo_driven: bool = False
     _mjx_cache: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
@@ -67,7 +79,12 @@ class Arm:
         """The MJX model, in the float precision currently enabled in JAX (cached per precision)."""
         x64 = bool(jax.config.jax_enable_x64)
         if x64 not in self._mjx_cache:
-            self._mjx_cache[x64] = put_model(self.mj_model)
+            # It serves kinematics and jaximp's own step (semi-implicit Euler, engines.mjx), so the
+            # file's integrator and solver never matter; MJX has no implicit integrator nor PGS.
+            m = self.mj_model.__copy__()
+            m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+            m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+            self._mjx_cache[x64] = put_model(m)
         return self._mjx_cache[x64]
 
     def dof_to_ctrl(self) -> np.ndarray:
@@ -109,8 +126,8 @@ def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.0
         model = spec.compile()
     except Exception as exc:
         raise ArmError(f"MuJoCo could not compile {arm.name} with a payload: {exc}") from exc
-    loaded = _make_arm(model, spec, Path(arm.source), arm.ee_site, arm.torque_limit)
-    return dataclasses.replace(loaded, name=f"{arm.name}+{mass:g}kg")
+    loaded = _make_arm(model, spec, Path(arm.source), arm.ee_site, arm.torque_limit, keep=arm.servo_driven)
+    return dataclasses.replace(loaded, name=f"{arm.name}+{mass:g}kg", servos=arm.servos, welded=arm.welded)
 
 
 @functools.lru_cache(maxsize=8)
@@ -142,6 +159,8 @@ def load_arm(
     torque_limits: Sequence[float] | None = None,
     armature: bool | Sequence[float] = False,
     friction: bool = False,
+    actuators: str = "replace",
+    weld: dict[str, float] | None = None,
 ) -> Arm:
     """Load a fixed-base serial arm.
 
@@ -159,14 +178,23 @@ def load_arm(
         ``jaximp_armature`` (the PUMA 560's Jm G^2), or give ``(nv,)`` values in kg m^2.
       friction: add the model's published friction (custom numerics ``jaximp_damping``, viscous,
         and ``jaximp_frictionloss``, Coulomb).
+      actuators: what to do with actuators that are not torque motors (the position servos every
+        Menagerie arm ships with): ``"replace"`` them by torque motors on the same joints, limited
+        by the servo's ``forcerange`` (else the joint's ``actuatorfrcrange``, else
+        ``torque_limits``, else unlimited, with a warning), their parameters kept in
+        ``Arm.servos``; ``"keep"`` them (no impedance law can drive them); ``"error"``.
+      weld: values (rad or m) at which to weld joints off the chain from the base to the end
+        effector, such as a gripper's fingers; every such joint is welded, by default at the
+        "home" keyframe (else at ``qpos0``), and tendons, equalities, actuators and sensors that
+        only concern them are dropped (see ``Arm.welded``).
 
     Returns:
       an :class:`Arm`.
 
     Raises:
       FileNotFoundError: no such file. ArmError: the model cannot be parsed, has a floating base,
-      no movable joints, joints that are not hinges/slides, a branched tree, no such site/body, or
-      actuators that are not one torque motor per joint.
+      no movable joints, joints on the chain that are not hinges/slides, no such site/body, or
+      actuators that are not one per joint.
 
     Example:
       >>> arm = load_arm("puma560")
@@ -174,23 +202,9 @@ def load_arm(
       6
     """
     path = _resolve(name_or_path)
-    try:
-        spec = mujoco.MjSpec.from_file(str(path))
-    except Exception as exc:  # MuJoCo raises ValueError with the parser's message
-        raise ArmError(f"could not parse the model file {path}: {exc}") from exc
-
-    joints = list(spec.joints)
-    if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in joints):
-        raise ArmError(
-            f"{path} has a floating base (free joint); jaximp simulates fixed-base arms: "
-            "remove the free joint or weld the base to the world"
-        )
-    if not joints:
+    spec = _parse(path)
+    if not list(spec.joints):
         raise ArmError(f"{path} has no movable joints")
-    bad = [j.name for j in joints if j.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
-    if bad:
-        raise ArmError(f"{path}: joints {bad} are not hinge or slide joints; jaximp needs a serial chain of those")
-
     if ee_body is not None:
         body = spec.body(ee_body)
         if body is None:
@@ -205,16 +219,58 @@ def load_arm(
             f"ee_body=one of {bodies} (on the command line: --ee-site / --ee-body)"
         )
 
+    model = _compile(spec, path)
+    ee = int(model.site_bodyid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, ee_site)])
+    welded = model_files.weld_branches(spec, model, ee, weld, path)
+    _check_joints(spec, path)
     _apply_joint_options(spec, path, armature, friction)
-    if not list(spec.actuators):
-        if not add_motors:
-            raise ArmError(f"{path} has no actuators; pass add_motors=True to give each joint a torque motor")
+    servos = ()
+    if list(spec.actuators):
+        servos = model_files.replace_servos(spec, _compile(spec, path), actuators, torque_limits, path)
+    elif not add_motors:
+        raise ArmError(f"{path} has no actuators; pass add_motors=True to give each joint a torque motor")
+    else:
         _add_motors(spec, path, torque_limits)
+    arm = _make_arm(_compile(spec, path), spec, path, ee_site, torque_limits, keep=actuators == "keep")
+    unlimited = [s.joint for s in servos if not np.isfinite(arm.torque_limit[arm.joint_names.index(s.joint)])]
+    if unlimited:
+        warnings.warn(f"{path}: the servos of joints {unlimited} have no forcerange and the joints no "
+                      "actuatorfrcrange: their torque motors are unlimited; pass torque_limits=", stacklevel=2)
+    return dataclasses.replace(arm, servos=servos, welded=welded)
+
+
+def _parse(path: Path) -> mujoco.MjSpec:
     try:
-        model = spec.compile()
+        if path.suffix.lower() == ".urdf":
+            text, assets, dropped = model_files.urdf_without_missing_meshes(path)
+            spec = mujoco.MjSpec.from_string(text, assets=assets)
+            model_files.warn_dropped_meshes(path, dropped)
+            return spec
+        return mujoco.MjSpec.from_file(str(path))
+    except ArmError:
+        raise
+    except Exception as exc:  # MuJoCo raises ValueError with the parser's message
+        raise ArmError(f"could not parse the model file {path}: {exc}") from exc
+
+
+def _compile(spec: mujoco.MjSpec, path: Path) -> mujoco.MjModel:
+    try:
+        return spec.compile()
     except Exception as exc:
         raise ArmError(f"MuJoCo could not compile {path}: {exc}") from exc
-    return _make_arm(model, spec, path, ee_site, torque_limits)
+
+
+def _check_joints(spec: mujoco.MjSpec, path: Path) -> None:
+    """The joints left after welding: the arm's own, which must be hinges or slides."""
+    joints = list(spec.joints)
+    if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in joints):
+        raise ArmError(
+            f"{path} has a floating base (free joint); jaximp simulates fixed-base arms: "
+            "remove the free joint or weld the base to the world"
+        )
+    bad = [j.name for j in joints if j.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
+    if bad:
+        raise ArmError(f"{path}: joints {bad} are not hinge or slide joints; jaximp needs a serial chain of those")
 
 
 def _resolve(name_or_path: str | Path) -> Path:
@@ -264,20 +320,11 @@ def _apply_joint_options(spec, path: Path, armature, friction: bool) -> None:
 
 def _add_motors(spec, path: Path, torque_limits) -> None:
     joints = list(spec.joints)
-    limits = None if torque_limits is None else _check_limits(torque_limits, len(joints))
+    limits = np.full(len(joints), np.inf) if torque_limits is None else _check_limits(torque_limits, len(joints))
     for i, joint in enumerate(joints):
-        if limits is not None:
-            limit = limits[i]
-        else:
-            lo, hi = joint.actfrcrange
-            limit = min(abs(lo), abs(hi)) if (lo, hi) != (0.0, 0.0) else np.inf
-        actuator = spec.add_actuator(name=f"jaximp_motor_{joint.name or i}", target=joint.name)
-        actuator.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        if np.isfinite(limit):
-            actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-            actuator.ctrlrange = [-limit, limit]
         if not joint.name:
             raise ArmError(f"{path}: joint {i} has no name; name every joint so motors can be attached")
+        model_files.add_motor(spec, joint, limits[i])
 
 
 def _check_limits(torque_limits, nv: int) -> np.ndarray:
@@ -287,7 +334,7 @@ def _check_limits(torque_limits, nv: int) -> np.ndarray:
     return limits
 
 
-def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: str, torque_limits) -> Arm:
+def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: str, torque_limits, keep: bool = False) -> Arm:
     if model.nq != model.nv:
         raise ArmError(f"{path}: nq={model.nq} != nv={model.nv}; only hinge and slide joints are supported")
     # A serial chain: each dof's parent is the previous dof.
@@ -299,16 +346,16 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
         raise ArmError(f"{path}: the end-effector site {ee_site!r} is fixed to the world, not to the arm")
 
     nu = model.nu
-    trn_ok = model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
-    motor_ok = (model.actuator_gaintype == mujoco.mjtGain.mjGAIN_FIXED) & (
-        model.actuator_biastype == mujoco.mjtBias.mjBIAS_NONE
-    ) & (model.actuator_dyntype == mujoco.mjtDyn.mjDYN_NONE)
-    if not np.all(trn_ok & motor_ok):
-        names = [model.actuator(i).name for i in np.flatnonzero(~(trn_ok & motor_ok))]
+    motor_ok = model_files.is_torque_motor(model)
+    if not keep and not np.all(motor_ok):
+        names = [model.actuator(i).name for i in np.flatnonzero(~motor_ok)]
         raise ArmError(
             f"{path}: actuators {names} are not direct joint torque motors (<motor joint=...>); "
-            "jaximp computes joint torques itself"
+            "jaximp computes joint torques itself: load with actuators='replace'"
         )
+    if np.any(model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT):
+        names = [model.actuator(i).name for i in np.flatnonzero(model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT)]
+        raise ArmError(f"{path}: actuators {names} do not drive a joint of the arm")
     act_dof = model.jnt_dofadr[model.actuator_trnid[:, 0]]
     if nu != model.nv or sorted(act_dof.tolist()) != list(range(model.nv)):
         driven = set(act_dof.tolist())
@@ -319,8 +366,11 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
         )
     gear = model.actuator_gear[:, 0].copy()
     torque = np.full(model.nv, np.inf)
-    limited = model.actuator_ctrllimited.astype(bool)
+    # A motor's torque is gear * ctrl (ctrlrange bounds it); a servo's force is its forcerange.
+    limited = model.actuator_ctrllimited.astype(bool) & motor_ok
     torque[act_dof[limited]] = np.abs(model.actuator_ctrlrange[limited]).min(axis=1) * np.abs(gear[limited])
+    forced = model.actuator_forcelimited.astype(bool) & ~motor_ok
+    torque[act_dof[forced]] = np.abs(model.actuator_forcerange[forced]).min(axis=1) * np.abs(gear[forced])
     if torque_limits is not None:
         torque = _check_limits(torque_limits, model.nv)
 
@@ -343,4 +393,5 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
         home=home,
         actuator_dof=act_dof.astype(int),
         actuator_gear=gear,
+        servo_driven=bool(keep and not np.all(motor_ok)),
     )

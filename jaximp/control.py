@@ -153,6 +153,11 @@ class LawConfig:
       compensation: ``"bias"`` adds MJX's full bias force ``C(q, dq) dq + g(q)`` (the original's
         law); ``"gravity"`` adds ``g(q)`` only, the textbook passive form (the closed loop then
         dissipates the sum of kinetic and spring energy).
+      compensate_friction: also cancel the model's own joint friction: its viscous damping
+        ``D dq`` and, smoothly, its friction loss ``f tanh(dq / friction_speed)`` (a servo-level
+        damping such as Menagerie's UR5e's 200 N m s/rad otherwise swamps the commanded damping).
+      friction_speed: joint speed (rad/s or m/s) over which the friction-loss compensation
+        reaches its full value.
 
     Example:
       >>> LawConfig(law="full", singular_threshold=0.02, null_stiffness=5.0).law
@@ -165,13 +170,15 @@ class LawConfig:
     max_damping: float = 0.05
     null_stiffness: float = 10.0
     null_damping: float = 2.0
+    compensate_friction: bool = False
+    friction_speed: float = 0.01
 
     def __post_init__(self):
         if self.law not in LAWS:
             raise JaximpError(f"unknown law {self.law!r}; choose one of {LAWS}")
         if self.compensation not in COMPENSATIONS:
             raise JaximpError(f"unknown compensation {self.compensation!r}; choose one of {COMPENSATIONS}")
-        for name in ("singular_threshold", "max_damping"):
+        for name in ("singular_threshold", "max_damping", "friction_speed"):
             if not getattr(self, name) > 0:
                 raise JaximpError(f"{name} must be positive, got {getattr(self, name)!r}")
         for name in ("null_stiffness", "null_damping"):
@@ -211,7 +218,14 @@ def needs(config: LawConfig, nv: int):
     return Needs(minv_jt=config.law == "full" or nv > 6, jdot_dq=config.law == "full", gravity=config.compensation == "gravity")
 
 
-def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None):
+def joint_friction(damping, frictionloss, dq, speed):
+    """``(nv,)`` torque that cancels the model's joint damping ``damping * dq`` and, smoothed,
+    its friction loss ``frictionloss * tanh(dq / speed)`` (``damping``, ``frictionloss``: ``(nv,)``
+    constants of the model)."""
+    return jnp.asarray(damping, dq.dtype) * dq + jnp.asarray(frictionloss, dq.dtype) * jnp.tanh(dq / speed)
+
+
+def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
@@ -220,6 +234,8 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None):
       rest: ``(nv,)`` null-space rest posture (used when nv > 6).
       token: see :func:`jaximp.staging.staged`; the small solves are staged with it (speed only:
         unstaged, XLA fuses each factor entry into every consumer and recomputes it there).
+      friction: ``(damping (nv,), frictionloss (nv,))`` of the model, for
+        ``config.compensate_friction``.
     """
     stage = stager(token)
     p_d, R_d, v_d, a_d = ref
@@ -235,6 +251,8 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None):
     tau = linalg.rmatvec(J, F) + (obs.bias if config.compensation == "bias" else obs.gravity)
     if J.shape[1] > 6:
         tau = tau + _null_space_torque(obs, config, rest, token)
+    if config.compensate_friction:
+        tau = tau + joint_friction(*friction, obs.qvel, config.friction_speed)
     return tau
 
 

@@ -36,6 +36,16 @@ def summary(arm: Arm) -> str:
         limit = f"{arm.torque_limit[i]:.4g} N m" if np.isfinite(arm.torque_limit[i]) else "none"
         lines.append(f"{name:<{width}}{'hinge' if hinge else 'slide':<7}{lo:>9.1f}{hi:>9.1f}{limit:>14}"
                      f"{m.dof_armature[i]:>10.4g}{m.dof_damping[i]:>9.4g}{m.dof_frictionloss[i]:>10.4g}")
+    if arm.servos:
+        lines += ["", "servos replaced by torque motors (actuators='replace'; Arm.servos):"]
+        for sv in arm.servos:
+            forces = "none" if sv.forcerange is None else f"{sv.forcerange[0]:g}..{sv.forcerange[1]:g}"
+            lines.append(f"  {sv.name} on {sv.joint}: {sv.kind}, kp {sv.kp:g}, kv {sv.kv:g}, forcerange {forces}")
+    if arm.welded:
+        held = ", ".join(f"{j} at {v:g}" for j, v in zip(arm.welded.joints, arm.welded.values))
+        lines += ["", f"welded off the chain to the end effector: {held}"]
+        if arm.welded.dropped:
+            lines.append(f"  dropped with them: {', '.join(arm.welded.dropped)}")
     # C MuJoCo in float64: a summary needs exact numbers, not a JAX compile.
     d = mujoco.MjData(m)
     d.qpos[:] = arm.home

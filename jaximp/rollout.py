@@ -103,7 +103,8 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
         seen, _ = engine.observe(engine.with_state(carry.state, q_meas, dq_meas), needs, token)
     else:
         seen = obs
-    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token)
+    model = engine.arm.mj_model
+    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss))
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(actuator, carry.buffer, tau_cmd, limit)
     tau = act.motor(actuator, carry.motor, tau, period)

@@ -7,6 +7,7 @@ import warnings
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from jaximp import actuator as act
@@ -185,6 +186,8 @@ def simulate(
         raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
+    if not config.law.compensate_friction and not _traced(gains.B) and not _traced(q0):
+        _warn_joint_damping(arm, gains, np.asarray(q0))
     traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
     if traced and not _compile.inside() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):
         warnings.warn(
@@ -198,6 +201,32 @@ def simulate(
     if not _traced(result.cond_J):
         _warn(result)
     return result
+
+
+def _warn_joint_damping(arm: Arm, gains: control.Gains, q0: np.ndarray) -> None:
+    """Warn when the model's own joint damping exceeds, on some joint, the damping the law
+    commands there at ``q0`` (the diagonal of ``J^T B J``): the arm then lags its reference."""
+    damping = arm.mj_model.dof_damping
+    if not np.any(damping > 0):
+        return
+    m = arm.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:] = q0
+    mujoco.mj_kinematics(m, data)
+    mujoco.mj_comPos(m, data)
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, data, jacp, jacr, arm.ee_site_id)
+    J = np.vstack([jacp, jacr])
+    commanded = np.einsum("ij,ik,kj->j", J, np.asarray(gains.matrices()[1], float), J)
+    over = np.flatnonzero(damping > commanded)
+    if over.size:
+        joints = ", ".join(f"{arm.joint_names[i]} {damping[i]:g} vs {commanded[i]:.3g}" for i in over)
+        warnings.warn(
+            f"the model's joint damping exceeds the damping the law commands (N m s/rad, at q0: {joints}): "
+            "the arm will lag its reference. Pass law_config=jaximp.LawConfig(compensate_friction=True) "
+            "(CLI --compensate-friction) to cancel it",
+            SimulationWarning, stacklevel=3,
+        )
 
 
 def _warn(result: Result) -> None:

@@ -143,8 +143,10 @@ LINK = '<body name="b{i}" pos="{x} 0 0"><joint name="j{i}" axis="0 1 0"/><geom t
         ("nosite", {}, "no end-effector site named 'ee'.*ee_body"),
         ("nobody", {"ee_body": "hand"}, "no body \\(link\\) named 'hand'"),
         ("ball", {}, "not hinge or slide"),
-        ("branch", {}, "not a serial chain"),
-        ("position", {}, "not direct joint torque motors"),
+        ("position", {"actuators": "error"}, "not direct joint torque motors.*actuators='replace'"),
+        ("mode", {"actuators": "servo"}, "actuators='servo': choose one of"),
+        ("weldname", {"weld": {"nope": 0.0}}, "has no joint 'nope'"),
+        ("weldchain", {"weld": {"j0": 0.0}}, "'j0' is on the chain to the end effector"),
         ("partial", {}, "one torque motor per joint; joints without one: \\['j1'\\]"),
         ("badlimits", {"torque_limits": [1.0]}, "torque_limits must be 2 positive values"),
         ("armature", {"armature": True}, "needs the custom numeric 'jaximp_armature'"),
@@ -167,10 +169,7 @@ def test_load_arm_bad_input(tmp_path, case, kwargs, message):
         path = _write(tmp_path, chain.replace('<site name="ee" pos="0.3 0 0"/>', ""), two_motors)
     elif case == "ball":
         path = _write(tmp_path, '<body><joint name="j0" type="ball"/><geom size="0.1"/><site name="ee"/></body>')
-    elif case == "branch":
-        branch = LINK.format(i=0, x=0, inner=LINK.format(i=1, x=0.3, inner='<site name="ee"/>') + LINK.format(i=2, x=0.3, inner=""))
-        path = _write(tmp_path, branch, two_motors + '<motor joint="j2"/>')
-    elif case == "position":
+    elif case in ("position", "mode"):
         path = _write(tmp_path, chain, '<position joint="j0"/><motor joint="j1"/>')
     elif case == "partial":
         path = _write(tmp_path, chain, '<motor joint="j0"/>')
@@ -179,6 +178,9 @@ def test_load_arm_bad_input(tmp_path, case, kwargs, message):
         path.write_text("hello")
     else:
         path = _write(tmp_path, chain, "" if case == "badlimits" else two_motors)
+        if case.startswith("weld"):  # a third link off the chain, so there is something to weld
+            path = _write(tmp_path, chain.replace('<site name="ee" pos="0.3 0 0"/>', '<site name="ee" pos="0.3 0 0"/>'
+                                                  + LINK.format(i=2, x=0.3, inner="")), two_motors)
     expected = FileNotFoundError if case == "missing" else ArmError
     with pytest.raises(expected, match=message):
         jaximp.load_arm(path, **kwargs)

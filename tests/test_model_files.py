@@ -1,0 +1,148 @@
+"""Arms as the model collections ship them: small files with the structure of Menagerie's UR5e and
+Franka Panda with its hand (tests/data/*_like.xml), and a ROS-style URDF whose meshes are missing."""
+
+import warnings
+from pathlib import Path
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import jaximp
+from jaximp.info import summary
+from jaximp.engines import chain_covers
+from jaximp.errors import JaximpError, SimulationWarning
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="module")
+def ur():
+    return jaximp.load_arm(DATA / "ur_like.xml", ee_body="wrist_3_link")
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return jaximp.load_arm(DATA / "hand_like.xml", ee_body="hand")
+
+
+def _bias(model, qpos):
+    """C MuJoCo's gravity and bias torques at ``qpos``, at rest."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(model, data)
+    return data.qfrc_bias.copy()
+
+
+def test_position_servos_become_torque_motors(ur):
+    m = ur.mj_model
+    assert ur.nv == 6 and m.nu == 6
+    # The file's top-level <position> default must not leak into the motors jaximp adds.
+    assert np.all(m.actuator_biastype == mujoco.mjtBias.mjBIAS_NONE)
+    np.testing.assert_array_equal(m.actuator_gainprm[:, 0], 1.0)
+    np.testing.assert_allclose(ur.torque_limit, [150, 150, 150, 28, 28, 28])  # the servos' forcerange
+    assert [s.name for s in ur.servos] == ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
+    assert {s.kind for s in ur.servos} == {"position"}
+    assert ur.servos[0].kp == 3500 and ur.servos[3].kp == 3000
+    assert ur.servos[2].ctrlrange == pytest.approx((-3.1415, 3.1415))
+    np.testing.assert_allclose(ur.home, [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0])
+    np.testing.assert_allclose(m.dof_damping, [200, 200, 200, 15, 15, 15])  # kept, and shown by info
+    text = summary(ur)
+    assert "servos replaced by torque motors" in text and "shoulder_pan on shoulder_pan_joint: position, kp 3500" in text
+
+
+def test_servos_kept_or_refused(ur):
+    kept = jaximp.load_arm(DATA / "ur_like.xml", ee_body="wrist_3_link", actuators="keep")
+    assert kept.servo_driven and not kept.servos
+    np.testing.assert_allclose(kept.torque_limit, ur.torque_limit)
+    ref = jaximp.hold(np.zeros(6), 10, 1e-3)
+    with pytest.raises(JaximpError, match="keeps the file's servos.*actuators='replace'"):
+        jaximp.simulate(kept, ref, jaximp.Gains(K=[100.0] * 6, B=[10.0] * 6), q0=kept.home)
+    with pytest.raises(JaximpError, match="not direct joint torque motors"):
+        jaximp.load_arm(DATA / "ur_like.xml", ee_body="wrist_3_link", actuators="error")
+
+
+def test_gripper_is_welded_with_its_mass(hand):
+    original = mujoco.MjModel.from_xml_path(str(DATA / "hand_like.xml"))
+    assert hand.joint_names == ("joint1", "joint2", "joint3", "joint4")
+    assert hand.welded.joints == ("finger_joint1", "finger_joint2")
+    assert hand.welded.values == (0.04, 0.04)  # the home keyframe
+    assert set(hand.welded.dropped) == {"tendon split", "equality 0", "actuator actuator8", "sensor finger_pos"}
+    np.testing.assert_allclose(hand.torque_limit, [87, 87, 12, 87])
+    assert chain_covers(hand, None)  # fingers fused into their parent: a single chain, the fast path
+    q = np.array([0.3, 0.5, -0.4, -1.2])
+    np.testing.assert_allclose(_bias(hand.mj_model, q), _bias(original, np.r_[q, 0.04, 0.04])[:4], rtol=1e-9, atol=1e-9)
+    closed = jaximp.load_arm(DATA / "hand_like.xml", ee_body="hand", weld={"finger_joint1": 0.0})
+    assert closed.welded.values == (0.0, 0.04)
+    np.testing.assert_allclose(_bias(closed.mj_model, q), _bias(original, np.r_[q, 0.0, 0.04])[:4], rtol=1e-9, atol=1e-9)
+    text = summary(hand)
+    assert "welded off the chain to the end effector: finger_joint1 at 0.04, finger_joint2 at 0.04" in text
+    assert "integrator implicit" in text
+
+
+def test_welded_arm_runs_on_both_engines_alike(hand):
+    # The file asks for the implicit integrator, which MJX lacks: kinematics and the MJX engine
+    # must still work, and the chain engine must agree with MJX on the welded model.
+    p, R = jaximp.ee_pose(hand, hand.home)
+    start = np.concatenate([np.asarray(p), jaximp.rotation.matrix_to_rpy(np.asarray(R))])
+    ref = jaximp.quintic(start, start + np.array([0.0, 0.03, -0.02, 0, 0, 0]), 0.1, 1e-3)
+    gains = jaximp.Gains(K=[500.0] * 3 + [50.0] * 3, B=[50.0] * 3 + [5.0] * 3)
+    runs = {e: jaximp.simulate(hand, ref, gains, q0=hand.home, engine=e) for e in ("chain", "mjx")}
+    np.testing.assert_allclose(runs["chain"].q, runs["mjx"].q, atol=2e-4)
+    assert not bool(runs["chain"].diverged)
+
+
+def test_uncompensated_joint_damping_warns_and_compensation_helps(ur):
+    p, R = jaximp.ee_pose(ur, ur.home)
+    start = np.concatenate([np.asarray(p), jaximp.rotation.matrix_to_rpy(np.asarray(R))])
+    ref = jaximp.quintic(start, start + np.array([0.05, 0, 0, 0, 0, 0]), 0.3, 1e-3)
+    gains = jaximp.Gains(K=[2000.0] * 3 + [200.0] * 3, B=[200.0] * 3 + [20.0] * 3)
+    with pytest.warns(SimulationWarning, match="joint damping exceeds the damping the law commands.*compensate_friction"):
+        plain = jaximp.simulate(ur, ref, gains, q0=ur.home, law="full")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SimulationWarning)
+        compensated = jaximp.simulate(ur, ref, gains, q0=ur.home, law="full",
+                                      law_config=jaximp.LawConfig(law="full", compensate_friction=True))
+    before, after = (float(jaximp.metrics.rms_position_error(r)) for r in (plain, compensated))
+    assert after < before / 5, (before, after)
+
+
+@pytest.mark.parametrize("precision", ["f32", "f64"])
+def test_joint_friction_compensation_torque(request, precision):
+    if precision == "f64":
+        request.getfixturevalue("x64")
+    dq = jax.numpy.asarray([0.5, -0.02, 0.0])
+    tau = jaximp.control.joint_friction(np.array([2.0, 3.0, 4.0]), np.array([1.0, 1.0, 1.0]), dq, 0.01)
+    assert tau.dtype == dq.dtype
+    np.testing.assert_allclose(tau, [1.0 + np.tanh(50.0), -0.06 - np.tanh(2.0), 0.0], rtol=1e-6)
+
+
+URDF = """<?xml version="1.0"?>
+<robot name="meshy">
+  <link name="base"><visual><geometry><mesh filename="package://meshy_description/meshes/base.dae"/></geometry></visual></link>
+  <link name="l1">
+    <inertial><origin xyz="0 0 0.25"/><mass value="1"/><inertia ixx="0.02" iyy="0.02" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>
+    <visual><geometry><mesh filename="package://meshy_description/meshes/l1.stl"/></geometry></visual>
+    <collision><geometry><mesh filename="package://meshy_description/meshes/l1.stl"/></geometry></collision>
+  </link>
+  <link name="l2">
+    <inertial><origin xyz="0 0 0.2"/><mass value="0.5"/><inertia ixx="0.01" iyy="0.01" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>
+    <visual><geometry><cylinder radius="0.02" length="0.4"/></geometry></visual>
+  </link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="30" velocity="3"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.5"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="20" velocity="3"/></joint>
+</robot>
+"""
+
+
+def test_urdf_with_missing_meshes_loads_without_them(tmp_path):
+    path = tmp_path / "meshy.urdf"
+    path.write_text(URDF)
+    with pytest.warns(UserWarning, match="3 mesh geometries dropped.*inertials are kept"):
+        arm = jaximp.load_arm(path, ee_body="l2")
+    assert arm.nv == 2
+    np.testing.assert_allclose(arm.mj_model.body_mass[1:], [1.0, 0.5])
+    np.testing.assert_allclose(arm.torque_limit, [30, 20])
