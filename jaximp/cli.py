@@ -22,10 +22,11 @@ CACHE_HELP = "compile from scratch: no persistent compilation cache (also: JAXIM
 SIMULATE_KEYS = {
     "arm", "law", "gains", "scene", "f_ext", "f_ext_wrench", "f_ext_t0", "f_ext_t1", "duration", "dt",
     "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature", "substeps", "animate",
+    "ee_site", "ee_body", "torque_limits", "compensate_friction",
 }
 SWEEP_KEYS = {
     "arm", "armature", "law", "gains", "scene", "duration", "dt", "substeps", "saturation", "dead_zone", "delay",
-    "k_scale", "b_scale", "lhs", "seed", "metric", "x64", "out",
+    "k_scale", "b_scale", "lhs", "seed", "metric", "x64", "out", "ee_site", "ee_body", "torque_limits", "compensate_friction",
 }
 
 
@@ -33,7 +34,7 @@ def _info(args) -> int:
     from jaximp.arm import load_arm
     from jaximp.info import summary
 
-    print(summary(load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body)))
+    print(summary(load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, torque_limits=args.torque_limits)))
     return 0
 
 
@@ -93,7 +94,15 @@ def _arm(args):
     from jaximp import scenario
     from jaximp.arm import load_arm
 
-    return scenario.default_arm() if args.arm is None else load_arm(args.arm, armature=args.armature)
+    if args.arm is None:
+        return scenario.default_arm()
+    return load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, armature=args.armature, torque_limits=args.torque_limits)
+
+
+def _law_config(args):
+    from jaximp.control import LawConfig
+
+    return LawConfig(law=args.law, compensate_friction=args.compensate_friction)
 
 
 def _scenario(args):
@@ -119,9 +128,10 @@ def _simulate(args) -> int:
 
     sc = _scenario(args)
     arm = sc.arm
-    reference = sc.reference
+    reference, q0 = sc.reference, sc.q0
     if args.start is not None or args.end is not None:
-        reference = quintic(args.start or scenario.START, args.end or scenario.END, args.duration, args.dt)
+        start, end, _ = scenario.endpoints(arm)
+        reference, q0 = quintic(args.start or start, args.end or end, args.duration, args.dt), None
     gains = read_gains(args.gains) if args.gains else sc.gains
     f_ext = None
     if args.f_ext != "none":
@@ -131,8 +141,8 @@ def _simulate(args) -> int:
     out = Path(args.out)
     print(f"jaximp simulate: {arm.name}, law {args.law}, {len(reference)} steps of {args.dt * 1e3:g} ms, scene {args.scene}")
     start = time.perf_counter()
-    result = simulate(arm, reference, gains, law=args.law, f_ext=f_ext, scene=sc.wall, actuator=act, dt=args.dt,
-                      substeps=args.substeps)
+    result = simulate(arm, reference, gains, q0=q0, law=args.law, f_ext=f_ext, scene=sc.wall, actuator=act, dt=args.dt,
+                      substeps=args.substeps, law_config=_law_config(args))
     result = jax.block_until_ready(result).numpy()
     elapsed = time.perf_counter() - start
     out.mkdir(parents=True, exist_ok=True)
@@ -236,8 +246,8 @@ def _sweep(args) -> int:
     elif args.resume and not state.exists():
         raise JaximpError(f"--resume: no saved sweep at {state}")
     print(f"jaximp sweep: {sc.arm.name}, law {args.law}, scene {args.scene}, {design}, {len(sc.reference)} steps each")
-    table = sweep(sc.arm, sc.reference, settings, law=args.law, scene=sc.wall, actuator=_actuator(args), dt=args.dt,
-                  substeps=args.substeps, progress=True, save_to=state)
+    table = sweep(sc.arm, sc.reference, settings, q0=sc.q0, law=args.law, scene=sc.wall, actuator=_actuator(args), dt=args.dt,
+                  substeps=args.substeps, law_config=_law_config(args), progress=True, save_to=state)
     table.save(out / "sweep.csv")
     written = ["sweep.csv", "sweep.npz", "pareto.png"]
     plots.pareto_front(table, y=args.metric).savefig(out / "pareto.png", dpi=90)
@@ -291,6 +301,11 @@ def _run_options(parser, gains_help: str) -> None:
     parser.add_argument("--config", help="TOML or JSON file holding any of these options (command line wins)")
     parser.add_argument("--arm", help="MJCF/URDF file or bundled name (default: PUMA 560 with motor inertia)")
     parser.add_argument("--armature", action="store_true", help="with --arm: add the model's jaximp_armature")
+    parser.add_argument("--ee-site", default="ee", help="with --arm: end-effector site name (default ee)")
+    parser.add_argument("--ee-body", help="with --arm: end-effector body/link name, instead of a site")
+    parser.add_argument("--torque-limits", type=float, nargs="+", metavar="N_M", help="with --arm: joint torque limits (N m)")
+    parser.add_argument("--compensate-friction", action="store_true",
+                        help="cancel the model's joint damping and friction loss in the law (Menagerie arms' servo damping)")
     parser.add_argument("--law", choices=["jt", "full"], default="jt")
     parser.add_argument("--gains", help=gains_help)
     parser.add_argument("--scene", choices=["none", "wall"], default="none", help="wall: slide along a table pressing 10 N")
@@ -311,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("arm", nargs="?", default="puma560", help="bundled name or MJCF/URDF path (default puma560)")
     info.add_argument("--ee-site", default="ee", help="end-effector site name")
     info.add_argument("--ee-body", default=None, help="end-effector body/link name (instead of a site)")
+    info.add_argument("--torque-limits", type=float, nargs="+", metavar="N_M", help="joint torque limits (N m) to use")
     info.set_defaults(func=_info)
 
     sim = sub.add_parser("simulate", help="run the closed loop and write results and figures")

@@ -215,14 +215,18 @@ def smallest_singular_value_sq(J, stage=None):
 
 def needs(config: LawConfig, nv: int):
     """Which optional quantities (:class:`jaximp.observation.Needs`) the law reads."""
-    return Needs(minv_jt=config.law == "full" or nv > 6, jdot_dq=config.law == "full", gravity=config.compensation == "gravity")
+    return Needs(minv_jt=config.law == "full" or nv > 6 or config.compensate_friction, jdot_dq=config.law == "full",
+                 gravity=config.compensation == "gravity")
 
 
-def joint_friction(damping, frictionloss, dq, speed):
-    """``(nv,)`` torque that cancels the model's joint damping ``damping * dq`` and, smoothed,
-    its friction loss ``frictionloss * tanh(dq / speed)`` (``damping``, ``frictionloss``: ``(nv,)``
-    constants of the model)."""
-    return jnp.asarray(damping, dq.dtype) * dq + jnp.asarray(frictionloss, dq.dtype) * jnp.tanh(dq / speed)
+def joint_friction(damping, frictionloss, dq, speed, dq_step=0.0):
+    """``(nv,)`` torque that cancels the model's joint damping ``damping * (dq + dq_step)`` and,
+    smoothed, its friction loss ``frictionloss * tanh(dq / speed)`` (``damping``,
+    ``frictionloss``: ``(nv,)`` constants of the model). The simulators integrate damping
+    implicitly, at the end of the step's velocity: ``dq_step`` is the velocity change the law
+    expects over the step, so the cancellation is exact there."""
+    damping, frictionloss = jnp.asarray(damping, dq.dtype), jnp.asarray(frictionloss, dq.dtype)
+    return damping * (dq + dq_step) + frictionloss * jnp.tanh(dq / speed)
 
 
 def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None):
@@ -234,8 +238,8 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
       rest: ``(nv,)`` null-space rest posture (used when nv > 6).
       token: see :func:`jaximp.staging.staged`; the small solves are staged with it (speed only:
         unstaged, XLA fuses each factor entry into every consumer and recomputes it there).
-      friction: ``(damping (nv,), frictionloss (nv,))`` of the model, for
-        ``config.compensate_friction``.
+      friction: ``(damping (nv,), frictionloss (nv,), step)`` of the model and the physics step
+        (s), for ``config.compensate_friction``.
     """
     stage = stager(token)
     p_d, R_d, v_d, a_d = ref
@@ -252,7 +256,9 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
     if J.shape[1] > 6:
         tau = tau + _null_space_torque(obs, config, rest, token)
     if config.compensate_friction:
-        tau = tau + joint_friction(*friction, obs.qvel, config.friction_speed)
+        damping, frictionloss, step = friction
+        # Over one step the law expects qacc = M^-1 J^T F (the null-space torque aside).
+        tau = tau + joint_friction(damping, frictionloss, obs.qvel, config.friction_speed, step * linalg.matvec(obs.minv_jt, F))
     return tau
 
 

@@ -104,7 +104,7 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     else:
         seen = obs
     model = engine.arm.mj_model
-    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss))
+    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss, engine.dt))
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(actuator, carry.buffer, tau_cmd, limit)
     tau = act.motor(actuator, carry.motor, tau, period)

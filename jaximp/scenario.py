@@ -22,11 +22,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from pathlib import Path
 
+import mujoco
 import numpy as np
+import scipy.optimize
 
-from jaximp.arm import Arm, load_arm
+from jaximp.arm import Arm, bundled_path, load_arm
 from jaximp.control import Gains
+from jaximp.errors import UnreachablePoseError
+from jaximp.ik import solve_ik
+from jaximp.rotation import matrix_to_rpy
 from jaximp.scene import Wall
 from jaximp.trajectory import Reference, concatenate, hold, quintic
 
@@ -65,8 +71,64 @@ def default_arm() -> Arm:
     return load_arm("puma560", armature=True)
 
 
+def endpoints(arm: Arm) -> tuple[tuple, tuple, np.ndarray | None]:
+    """Start and end poses ``[x, y, z, roll, pitch, yaw]`` of the default move, and its initial
+    joints (None: inverse kinematics): the original's for the bundled PUMA 560 (any variant of
+    it), else a move of 10 cm (at most a fifth of the arm's reach) from the home configuration at
+    constant orientation, along the first of +x, -x, +y, -y, +z, -z that the arm reaches within
+    its joint limits.
+
+    Example:
+      >>> start, end, q0 = endpoints(load_arm("planar2"))
+      >>> round(float(np.linalg.norm(np.subtract(end, start))), 3)
+      0.1
+    """
+    if Path(arm.source) == bundled_path("puma560"):
+        return START, END, None
+    data = mujoco.MjData(arm.mj_model)
+    data.qpos[:] = arm.home
+    mujoco.mj_kinematics(arm.mj_model, data)
+    p = data.site_xpos[arm.ee_site_id].copy()
+    R = data.site_xmat[arm.ee_site_id].reshape(3, 3)
+    start = np.concatenate([p, matrix_to_rpy(R)])
+    base = data.xanchor[arm.mj_model.dof_jntid[0]]
+    step = min(0.1, 0.2 * float(np.linalg.norm(p - base)))
+    for direction in np.vstack([np.eye(3), -np.eye(3)])[[0, 3, 1, 4, 2, 5]]:
+        end = start + np.concatenate([step * direction, np.zeros(3)])
+        if _reachable(arm, end, data):
+            return tuple(start.tolist()), tuple(end.tolist()), arm.home.copy()
+    raise UnreachablePoseError(f"{arm.name}: no move of {step:.3g} m from the home configuration stays reachable; "
+                               "give the start and end poses")
+
+
+def _reachable(arm: Arm, pose: np.ndarray, data: mujoco.MjData) -> bool:
+    """Whether the arm reaches ``pose`` within its limits: the whole pose with 6 joints or more,
+    the position only with fewer (such an arm cannot hold an orientation while it moves)."""
+    if arm.nv >= 6:
+        try:
+            solve_ik(arm, pose, restarts=4)
+            return True
+        except UnreachablePoseError:
+            return False
+
+    def miss(q):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(arm.mj_model, data)
+        return data.site_xpos[arm.ee_site_id] - pose[:3]
+
+    lo, hi = np.clip(arm.joint_range[:, 0], -2 * np.pi, None), np.clip(arm.joint_range[:, 1], None, 2 * np.pi)
+    # Home itself may be singular (a stretched planar arm): bent starts too.
+    for bend in (0.0, 0.5, -0.5):
+        start = np.clip(arm.home + bend, lo + 1e-6, hi - 1e-6)
+        fit = scipy.optimize.least_squares(miss, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12)
+        if np.linalg.norm(fit.fun) < 1e-6:
+            return True
+    return False
+
+
 def default(arm: Arm | None = None, duration: float = DURATION, dt: float = DT) -> Scenario:
-    """The original's free-space scenario.
+    """The original's free-space scenario (for an arm other than the PUMA 560, the move of
+    :func:`endpoints`).
 
     Example:
       >>> sc = default(duration=1.0)
@@ -74,14 +136,15 @@ def default(arm: Arm | None = None, duration: float = DURATION, dt: float = DT) 
       (1001, [100.0, 100.0, 100.0, 10.0, 10.0, 10.0])
     """
     arm = default_arm() if arm is None else arm
-    return Scenario(arm, quintic(START, END, duration, dt), Gains(K=K_DEFAULT, B=B_DEFAULT))
+    start, end, q0 = endpoints(arm)
+    return Scenario(arm, quintic(start, end, duration, dt), Gains(K=K_DEFAULT, B=B_DEFAULT), q0=q0)
 
 
 def wall(
     arm: Arm | None = None, duration: float = DURATION, dt: float = DT, force: float = WALL_FORCE, settle: float = WALL_SETTLE
 ) -> Scenario:
-    """The move along a table 2 cm below the free-space path, pressing down with ``force`` N,
-    then ``settle`` s holding the end pose.
+    """The move along a table 2 cm below the free-space path (:func:`endpoints`), pressing down
+    with ``force`` N, then ``settle`` s holding the end pose.
 
     Example:
       >>> sc = wall(duration=1.0, settle=0.5)
@@ -89,10 +152,10 @@ def wall(
       ((0.0, 0.0, 1.0), -10.0)
     """
     arm = default_arm() if arm is None else arm
-    table = Wall(point=(0.55, -0.15, START[2] - 0.02), normal=(0.0, 0.0, 1.0))
+    start, end, _ = (list(pose) if pose is not None else None for pose in endpoints(arm))
+    table = Wall(point=((start[0] + end[0]) / 2, (start[1] + end[1]) / 2, start[2] - 0.02), normal=(0.0, 0.0, 1.0))
     # The ee contact sphere (radius r) touches the table when the ee site is r above it.
     z = table.point[2] + table.radius
-    start, end = list(START), list(END)
     start[2] = end[2] = z
     gains = Gains(K=K_DEFAULT, B=B_DEFAULT, F_d=(0.0, 0.0, -force, 0.0, 0.0, 0.0))
     move = quintic(start, end, duration, dt)

@@ -1,10 +1,14 @@
 """The command line: summaries, errors printed without a traceback, warm starts."""
 
+import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
+
+import jaximp
 
 from jaximp.cli import main
 from jaximp.compile import CACHE_ENV
@@ -157,3 +161,18 @@ def test_simulate_animate_and_the_animate_command(tmp_path, capsys):
         assert gif.n_frames == 3
     assert main(["animate", str(tmp_path / "missing.npz")]) == 2
     assert "jaximp animate: error:" in capsys.readouterr().err
+
+
+def test_simulate_a_menagerie_style_arm_from_its_home(tmp_path, capsys):
+    """A file as Menagerie ships it (position servos, servo-level joint damping, no site): the
+    default move starts at its home keyframe, and --compensate-friction cancels the damping."""
+    arm = Path(__file__).parent / "data" / "ur_like.xml"
+    out = tmp_path / "ur"
+    assert main(["simulate", "--arm", str(arm), "--ee-body", "wrist_3_link", "--duration", "1", "--law", "full",
+                 "--compensate-friction", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert not metrics["diverged"] and metrics["rms_position_error"] < 1e-3
+    result = jaximp.load_result(out / "result.npz")
+    np.testing.assert_allclose(result.q[0], [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0], atol=1e-6)
+    assert main(["info", str(arm), "--ee-body", "wrist_3_link", "--torque-limits", "1", "2", "3", "4", "5", "6"]) == 0
+    assert "shoulder_pan_joint" in capsys.readouterr().out

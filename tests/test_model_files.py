@@ -93,19 +93,29 @@ def test_welded_arm_runs_on_both_engines_alike(hand):
     assert not bool(runs["chain"].diverged)
 
 
-def test_uncompensated_joint_damping_warns_and_compensation_helps(ur):
+def test_compensated_joint_damping_tracks_like_the_damping_free_model(ur, tmp_path):
     p, R = jaximp.ee_pose(ur, ur.home)
     start = np.concatenate([np.asarray(p), jaximp.rotation.matrix_to_rpy(np.asarray(R))])
     ref = jaximp.quintic(start, start + np.array([0.05, 0, 0, 0, 0, 0]), 0.3, 1e-3)
     gains = jaximp.Gains(K=[2000.0] * 3 + [200.0] * 3, B=[200.0] * 3 + [20.0] * 3)
+    # Unsaturated motors: cancelling 200 N m s/rad takes torque the 150 N m limit would clip.
+    unlimited = jaximp.Actuator(saturation=None)
     with pytest.warns(SimulationWarning, match="joint damping exceeds the damping the law commands.*compensate_friction"):
-        plain = jaximp.simulate(ur, ref, gains, q0=ur.home, law="full")
+        plain = jaximp.simulate(ur, ref, gains, q0=ur.home, law="full", actuator=unlimited)
     with warnings.catch_warnings():
         warnings.simplefilter("error", SimulationWarning)
-        compensated = jaximp.simulate(ur, ref, gains, q0=ur.home, law="full",
+        compensated = jaximp.simulate(ur, ref, gains, q0=ur.home, law="full", actuator=unlimited,
                                       law_config=jaximp.LawConfig(law="full", compensate_friction=True))
-    before, after = (float(jaximp.metrics.rms_position_error(r)) for r in (plain, compensated))
-    assert after < before / 5, (before, after)
+    free_path = tmp_path / "ur_free.xml"
+    free_path.write_text((DATA / "ur_like.xml").read_text().replace(' damping="200"', "").replace(' damping="15"', ""))
+    free = jaximp.load_arm(free_path, ee_body="wrist_3_link")
+    assert not np.any(free.mj_model.dof_damping)
+    undamped = jaximp.simulate(free, ref, gains, q0=ur.home, law="full", actuator=unlimited)
+    before, after, target = (float(jaximp.metrics.rms_position_error(r)) for r in (plain, compensated, undamped))
+    assert after < before / 20, (before, after)
+    # Exact, not only better: the simulators integrate damping implicitly, and the law cancels it there.
+    np.testing.assert_allclose(compensated.q, undamped.q, atol=2e-5)
+    assert after == pytest.approx(target, rel=0.05, abs=2e-6)
 
 
 @pytest.mark.parametrize("precision", ["f32", "f64"])
