@@ -157,7 +157,7 @@ def load_arm(
     ee_body: str | None = None,
     add_motors: bool = True,
     torque_limits: Sequence[float] | None = None,
-    armature: bool | Sequence[float] = False,
+    armature: bool | Sequence[float] | None = None,
     friction: bool = False,
     actuators: str = "replace",
     weld: dict[str, float] | None = None,
@@ -174,8 +174,10 @@ def load_arm(
         do); limits come from the joint's ``actuatorfrcrange`` (a URDF's ``effort``) or
         ``torque_limits``.
       torque_limits: ``(nv,)`` joint torque limits (N m) overriding the model's.
-      armature: add rotor inertia to the joints: ``True`` takes the model's custom numeric
-        ``jaximp_armature`` (the PUMA 560's Jm G^2), or give ``(nv,)`` values in kg m^2.
+      armature: rotor inertia of the joints. By default the model's custom numeric
+        ``jaximp_armature`` where it has one (the bundled PUMA 560's motor inertia Jm G^2, which
+        the original's model includes), else the file's own; ``True`` requires that numeric,
+        ``False`` adds none (the PUMA's bare rigid bodies), or give ``(nv,)`` values in kg m^2.
       friction: add the model's published friction (custom numerics ``jaximp_damping``, viscous,
         and ``jaximp_frictionloss``, Coulomb).
       actuators: what to do with actuators that are not torque motors (the position servos every
@@ -300,6 +302,8 @@ def _custom_numeric(spec: mujoco.MjSpec, name: str, path: Path, nv: int, option:
 def _apply_joint_options(spec, path: Path, armature, friction: bool) -> None:
     joints = list(spec.joints)
     nv = len(joints)
+    if armature is None:
+        armature = spec.numeric("jaximp_armature") is not None
     if armature is not False:
         values = (
             _custom_numeric(spec, "jaximp_armature", path, nv, "armature")

@@ -96,7 +96,8 @@ def _arm(args):
 
     if args.arm is None:
         return scenario.default_arm()
-    return load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, armature=args.armature, torque_limits=args.torque_limits)
+    return load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, armature=True if args.armature else None,
+                    torque_limits=args.torque_limits)
 
 
 def _law_config(args):
@@ -300,7 +301,8 @@ def _run_options(parser, gains_help: str) -> None:
     """The options of a closed-loop run that ``simulate`` and ``sweep`` share."""
     parser.add_argument("--config", help="TOML or JSON file holding any of these options (command line wins)")
     parser.add_argument("--arm", help="MJCF/URDF file or bundled name (default: PUMA 560 with motor inertia)")
-    parser.add_argument("--armature", action="store_true", help="with --arm: add the model's jaximp_armature")
+    parser.add_argument("--armature", action="store_true",
+                        help="with --arm: require the model's jaximp_armature (used by default where the file has it)")
     parser.add_argument("--ee-site", default="ee", help="with --arm: end-effector site name (default ee)")
     parser.add_argument("--ee-body", help="with --arm: end-effector body/link name, instead of a site")
     parser.add_argument("--torque-limits", type=float, nargs="+", metavar="N_M", help="with --arm: joint torque limits (N m)")
@@ -383,6 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     ani.add_argument("results", nargs="+", help="result.npz / .mat files of runs on the same arm")
     ani.add_argument("--arm", help="the arm they ran on (default: PUMA 560)")
     ani.add_argument("--armature", action="store_true", help=argparse.SUPPRESS)
+    ani.add_argument("--ee-site", default="ee", help="with --arm: end-effector site name (default ee)")
+    ani.add_argument("--ee-body", help="with --arm: end-effector body/link name, instead of a site")
+    ani.add_argument("--torque-limits", type=float, nargs="+", help=argparse.SUPPRESS)
     ani.add_argument("--out", default="move.gif", help="output .gif or .mp4 (mp4 needs ffmpeg; default move.gif)")
     ani.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
     ani.add_argument("--speed", type=float, default=1.0, help="seconds of the run per second of animation (default 1)")

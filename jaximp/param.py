@@ -76,7 +76,7 @@ class DampingRatio:
     ``Lambda = (J M^-1 J^T)^-1`` at the start pose (see :func:`task_mass`).
 
     Example:
-      >>> arm = jaximp.load_arm("puma560", armature=True)
+      >>> arm = jaximp.load_arm("puma560")
       >>> ratio = DampingRatio(mass=task_mass(arm, arm.home))
       >>> gains = ratio.gains(ratio.init(Gains(K=[100] * 6, B=[10] * 6)), F_d=np.zeros(6))
     """
@@ -150,7 +150,7 @@ def task_mass(arm, q) -> np.ndarray:
     """Diagonal ``(6,)`` of the task-space inertia ``(J M^-1 J^T)^-1`` at ``q`` (C MuJoCo, float64).
 
     Example:
-      >>> arm = jaximp.load_arm("puma560", armature=True)
+      >>> arm = jaximp.load_arm("puma560")
       >>> task_mass(arm, arm.home).shape
       (6,)
     """

@@ -68,7 +68,7 @@ class Scenario:
 @functools.cache
 def default_arm() -> Arm:
     """The bundled PUMA 560 with motor inertia (one shared instance, so compiled runs are reused)."""
-    return load_arm("puma560", armature=True)
+    return load_arm("puma560")
 
 
 def endpoints(arm: Arm) -> tuple[tuple, tuple, np.ndarray | None]:

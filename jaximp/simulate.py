@@ -172,7 +172,7 @@ def simulate(
 
     Example:
       >>> from jaximp import scenario
-      >>> arm = jaximp.load_arm("puma560", armature=True)
+      >>> arm = jaximp.load_arm("puma560")
       >>> ref = jaximp.quintic(scenario.START, scenario.END, 5.0, 1e-3)
       >>> res = jaximp.simulate(arm, ref, jaximp.Gains(K=[100] * 3 + [10] * 3, B=[10] * 3 + [1] * 3))  # doctest: +SKIP
       >>> float(jaximp.metrics.rms_position_error(res))   # doctest: +SKIP

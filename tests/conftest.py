@@ -16,7 +16,8 @@ os.environ[CACHE_ENV] = "1"
 
 @pytest.fixture(scope="session")
 def puma():
-    return jaximp.load_arm("puma560")
+    """The bare rigid bodies, as the independent references in puma_reference model them."""
+    return jaximp.load_arm("puma560", armature=False)
 
 
 @pytest.fixture(scope="session")

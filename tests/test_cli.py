@@ -18,7 +18,7 @@ def test_info_prints_summary(capsys):
     assert main(["info", "puma560"]) == 0
     out = capsys.readouterr().out
     assert "6 joints, 6 motors" in out and "condition number at home" in out
-    assert "q2     hinge      -45.0    225.0     186.4 N m         0        0         0" in out
+    assert "q2     hinge      -45.0    225.0     186.4 N m     2.325        0         0" in out  # motor inertia by default
     assert "model integrator euler, timestep 0.001 s" in out
 
 

@@ -23,7 +23,7 @@
   are an assumption to be replaced by your drive's data.
 
   No friction and no motor inertia by default. The published values are kept below as custom
-  numerics; jaximp.load_arm("puma560", armature=True, friction=True) applies them:
+  numerics; jaximp.load_arm("puma560", friction=True) applies them (armature by default):
   armature Jm G^2, viscous damping B G^2, Coulomb friction |G| (|Tc+| + |Tc-|) / 2 (MuJoCo's
   frictionloss is symmetric).
 -->
