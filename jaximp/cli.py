@@ -140,7 +140,10 @@ def _simulate(args) -> int:
         f_ext = external.PROFILES[args.f_ext](reference.time, args.f_ext_wrench, args.f_ext_t0, t1)
     act = _actuator(args)
     out = Path(args.out)
+    from jaximp.engines import describe, make_engine
+
     print(f"jaximp simulate: {arm.name}, law {args.law}, {len(reference)} steps of {args.dt * 1e3:g} ms, scene {args.scene}")
+    print(f"  physics: {describe(make_engine(arm, args.dt / args.substeps, sc.wall), sc.wall)}")
     start = time.perf_counter()
     result = simulate(arm, reference, gains, q0=q0, law=args.law, f_ext=f_ext, scene=sc.wall, actuator=act, dt=args.dt,
                       substeps=args.substeps, law_config=_law_config(args))

@@ -91,28 +91,46 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
     lo, hi = _finite_range(arm)
     rng = np.random.default_rng(seed)
     starts = np.vstack([np.clip(q_init, lo, hi), rng.uniform(lo, hi, size=(restarts, arm.nv))])
-    q, err = _batched_ik(arm, x64)(jnp.asarray(p_d), jnp.asarray(R_d), jnp.asarray(starts))
-    q, err = np.array(q), np.array(err)
-    worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
-    ok = worst <= tol
+    q, err, ok = _search(arm, p_d, R_d, starts, lo, hi, tol, x64)
     if not ok.any():
-        # The starts DLS got closest with first: each a bounded least-squares solve in C MuJoCo.
-        for i in np.argsort(worst):
-            q[i], err[i] = _bounded_least_squares(arm, p_d, R_d, q[i], lo, hi)
-            worst[i] = max(np.abs(err[i, :3]).max(), np.abs(err[i, 3:]).max())
-            ok[i] = worst[i] <= tol
-            if ok[i]:
-                break
+        # Before calling a pose unreachable, a wider search: four times as many random starts.
+        more = rng.uniform(lo, hi, size=(4 * max(restarts, 16), arm.nv))
+        q2, err2, ok2 = _search(arm, p_d, R_d, more, lo, hi, tol, x64)
+        starts, q, err, ok = np.vstack([starts, more]), np.vstack([q, q2]), np.vstack([err, err2]), np.concatenate([ok, ok2])
     if not ok.any():
+        worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
         best = int(np.argmin(worst))
         raise UnreachablePoseError(
             f"pose (position {np.round(p_d, 4).tolist()} m, rpy "
             f"{np.round(np.asarray(rotation.matrix_to_rpy(R_d)), 4).tolist()} rad) is not reachable by "
             f"{arm.name} within its joint limits: the best of {len(starts)} starts is off by "
-            f"{np.linalg.norm(err[best, :3]):.3g} m and {np.linalg.norm(err[best, 3:]):.3g} rad"
+            f"{np.linalg.norm(err[best, :3]):.3g} m and {np.linalg.norm(err[best, 3:]):.3g} rad{_binding(arm, q[best], lo, hi)}"
         )
     candidates = np.flatnonzero(ok)
     return q[candidates[np.argmin(np.linalg.norm(q[candidates] - q_init, axis=1))]]
+
+
+def _binding(arm: Arm, q, lo, hi) -> str:
+    """The joint limits the attempt ``q`` rests on (within 1 mrad or 1 um), as text."""
+    at = [f"{arm.joint_names[i]} at its {'lower' if q[i] - lo[i] < hi[i] - q[i] else 'upper'} limit"
+          for i in range(arm.nv) if min(q[i] - lo[i], hi[i] - q[i]) < 1e-3]
+    return f"; it rests on {', '.join(at)}" if at else "; no joint limit binds there"
+
+
+def _search(arm: Arm, p_d, R_d, starts, lo, hi, tol, x64: bool, polish: int = 8):
+    """DLS from every start at once, then, if none converged, bounded least squares from the
+    ``polish`` starts DLS got closest with: ``(q, error, converged)`` per start."""
+    q, err = _batched_ik(arm, x64)(jnp.asarray(p_d), jnp.asarray(R_d), jnp.asarray(starts))
+    q, err = np.array(q), np.array(err)
+    worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
+    ok = worst <= tol
+    if not ok.any():
+        for i in np.argsort(worst)[:polish]:
+            q[i], err[i] = _bounded_least_squares(arm, p_d, R_d, q[i], lo, hi)
+            ok[i] = max(np.abs(err[i, :3]).max(), np.abs(err[i, 3:]).max()) <= tol
+            if ok[i]:
+                break
+    return q, err, ok
 
 
 def _bounded_least_squares(arm: Arm, p_d, R_d, q0, lo, hi):

@@ -37,6 +37,7 @@ def test_simulate_writes_results_metrics_and_figures(tmp_path, capsys):
     assert main(["simulate", "--duration", "0.3", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "rms_position_error" in printed and "all signals agree in length" in printed
+    assert "physics: serial-chain fast path, semi-implicit Euler at 1 ms; no contact; joint limits and equality constraints off" in printed
     for name in ("result.npz", "result.mat", "metrics.json", "gains.json", "health.txt", "1-1_pose.png", "1-2_pose_error.png",
                  "1-3_joints.png", "2-1_torques.png", "2-2_velocity.png", "2-3_gains_force.png", "3d_path.png"):
         assert (out / name).is_file(), name

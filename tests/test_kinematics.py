@@ -1,5 +1,7 @@
 """JAX kinematics against C MuJoCo, rotation helpers, gradients, and inverse kinematics."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -150,5 +152,19 @@ def test_the_matlab_start_pose_is_out_of_reach_within_the_limits(puma, x64):
     p, R = kinematics.ee_pose(puma, q_outside)
     np.testing.assert_allclose(p, [0.5, 0.0, 0.3], atol=2e-3)
     np.testing.assert_allclose(R, np.eye(3), atol=2e-3)
-    with pytest.raises(jaximp.UnreachablePoseError, match=r"within its joint limits: the best of 17 starts is off by 0\.2"):
+    with pytest.raises(jaximp.UnreachablePoseError, match=r"within its joint limits: the best of 81 starts is off by 0\.2.*; it rests on q1 at its upper limit"):
         jaximp.solve_ik(puma, [0.5, 0.0, 0.3, 0.0, 0.0, 0.0])
+
+
+def test_ik_solves_random_reachable_poses_of_a_7_joint_arm(x64):
+    """Poses from forward kinematics of random joints inside the limits of an arm with the Franka
+    Panda's kinematics (benchmarks/ik.py measures the rate over 1000 poses)."""
+    arm = jaximp.load_arm(Path(__file__).parent / "data" / "panda7_like.xml")
+    rng = np.random.default_rng(1)
+    for q in rng.uniform(arm.joint_range[:, 0], arm.joint_range[:, 1], size=(10, arm.nv)):
+        p, R = (np.asarray(a) for a in kinematics.ee_pose(arm, q))
+        q_ik = jaximp.solve_ik(arm, p, R)
+        p_ik, R_ik = (np.asarray(a) for a in kinematics.ee_pose(arm, q_ik))
+        np.testing.assert_allclose(p_ik, p, atol=1e-6)
+        np.testing.assert_allclose(R_ik, R, atol=1e-6)
+        assert np.all(q_ik >= arm.joint_range[:, 0]) and np.all(q_ik <= arm.joint_range[:, 1])

@@ -27,7 +27,7 @@ from jaximp.errors import JaximpError
 
 ENGINES = ("auto", "mjx", "chain")
 
-__all__ = ["ENGINES", "ChainEngine", "MjxEngine", "make_engine", "sim_model", "with_model_params"]
+__all__ = ["ENGINES", "ChainEngine", "MjxEngine", "describe", "make_engine", "sim_model", "with_model_params"]
 
 
 def with_model_params(engine, params: dict):
@@ -62,3 +62,12 @@ def _make_engine(arm: Arm, dt: float, wall, engine: str, x64: bool):
         return ChainEngine(arm, dt, None if wall is None else PlaneContact.from_wall(arm, wall, dt))
     sim_arm = arm if wall is None else scene.contact_arm(arm, wall)
     return MjxEngine(sim_arm, put_model(sim_model(sim_arm, dt, wall is not None)), dt)
+
+
+def describe(engine, wall) -> str:
+    """What a run on ``engine`` (with scene ``wall``, or None) simulates, in a line: the engine,
+    its step and integrator, and the constraints it leaves out, whatever the model file asks for."""
+    name = "serial-chain fast path" if isinstance(engine, ChainEngine) else "MJX"
+    damping = " (joint damping implicit)" if engine.arm.mj_model.dof_damping.any() else ""
+    contact = "contact with the wall" if wall is not None else "no contact"
+    return f"{name}, semi-implicit Euler at {engine.dt * 1e3:g} ms{damping}; {contact}; joint limits and equality constraints off"
