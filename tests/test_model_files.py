@@ -66,18 +66,18 @@ def test_servos_kept_or_refused(ur):
 def test_gripper_is_welded_with_its_mass(hand):
     original = mujoco.MjModel.from_xml_path(str(DATA / "hand_like.xml"))
     assert hand.joint_names == ("joint1", "joint2", "joint3", "joint4")
-    assert hand.welded.joints == ("finger_joint1", "finger_joint2")
-    assert hand.welded.values == (0.04, 0.04)  # the home keyframe
-    assert set(hand.welded.dropped) == {"tendon split", "equality 0", "actuator actuator8", "sensor finger_pos"}
+    assert hand.welded.joints == ("finger_joint1", "knuckle_joint", "finger_joint2")
+    assert hand.welded.values == (0.04, 0.3, 0.04)  # the home keyframe
+    assert set(hand.welded.dropped) == {"tendon split", "equality 0", "equality 1", "actuator actuator8", "sensor finger_pos"}
     np.testing.assert_allclose(hand.torque_limit, [87, 87, 12, 87])
     assert chain_covers(hand, None)  # fingers fused into their parent: a single chain, the fast path
     q = np.array([0.3, 0.5, -0.4, -1.2])
-    np.testing.assert_allclose(_bias(hand.mj_model, q), _bias(original, np.r_[q, 0.04, 0.04])[:4], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(_bias(hand.mj_model, q), _bias(original, np.r_[q, 0.04, 0.3, 0.04])[:4], rtol=1e-9, atol=1e-9)
     closed = jaximp.load_arm(DATA / "hand_like.xml", ee_body="hand", weld={"finger_joint1": 0.0})
-    assert closed.welded.values == (0.0, 0.04)
-    np.testing.assert_allclose(_bias(closed.mj_model, q), _bias(original, np.r_[q, 0.0, 0.04])[:4], rtol=1e-9, atol=1e-9)
+    assert closed.welded.values == (0.0, 0.3, 0.04)
+    np.testing.assert_allclose(_bias(closed.mj_model, q), _bias(original, np.r_[q, 0.0, 0.3, 0.04])[:4], rtol=1e-9, atol=1e-9)
     text = summary(hand)
-    assert "welded off the chain to the end effector: finger_joint1 at 0.04, finger_joint2 at 0.04" in text
+    assert "welded off the chain to the end effector: finger_joint1 at 0.04, knuckle_joint at 0.3, finger_joint2 at 0.04" in text
     assert "integrator implicit" in text
 
 

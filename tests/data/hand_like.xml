@@ -1,7 +1,9 @@
 <!-- Structure of MuJoCo Menagerie's Franka Panda with its hand (meshes replaced by boxes, four
      arm joints instead of seven): the implicit integrator, <general biastype="affine"> servos in
      a childclass, static link8 and hand bodies, two slide-jointed fingers coupled by a fixed
-     tendon and a joint equality, a tendon actuator, a contact exclude, a "home" keyframe. -->
+     tendon and a joint equality, a tendon actuator, a contact exclude, a "home" keyframe; and, as
+     in Menagerie's xArm7 gripper, a spring-loaded knuckle closing a loop with a finger through a
+     connect equality, and joint friction loss. -->
 <mujoco model="hand_like">
   <compiler angle="radian" autolimits="true"/>
   <option integrator="implicit"/>
@@ -40,6 +42,10 @@
                     <joint name="finger_joint1" class="finger"/>
                     <geom type="box" size="0.01 0.005 0.025" pos="0 0.005 0.025"/>
                   </body>
+                  <body name="knuckle" pos="0 0.02 0.04">
+                    <inertial mass="0.02" pos="0 0.01 0.01" diaginertia="8e-6 6e-6 3e-6"/>
+                    <joint name="knuckle_joint" axis="1 0 0" type="hinge" range="0 0.85" stiffness="0.05" springref="2.62"/>
+                  </body>
                   <body name="right_finger" pos="0 0 0.0584" quat="0 0 0 1">
                     <inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>
                     <joint name="finger_joint2" class="finger"/>
@@ -64,6 +70,7 @@
   </tendon>
   <equality>
     <joint joint1="finger_joint1" joint2="finger_joint2" solimp="0.95 0.99 0.001" solref="0.005 1"/>
+    <connect anchor="0 0.01 0.02" body1="left_finger" body2="knuckle" solref="0.005 1"/>
   </equality>
   <actuator>
     <general class="arm" name="actuator1" joint="joint1" gainprm="4500" biasprm="0 -4500 -450"/>
@@ -77,6 +84,6 @@
     <jointpos name="finger_pos" joint="finger_joint1"/>
   </sensor>
   <keyframe>
-    <key name="home" qpos="0 0.3 0 -1.57079 0.04 0.04" ctrl="0 0.3 0 -1.57079 255"/>
+    <key name="home" qpos="0 0.3 0 -1.57079 0.04 0.3 0.04" ctrl="0 0.3 0 -1.57079 255"/>
   </keyframe>
 </mujoco>
