@@ -2,8 +2,10 @@
 
 Terms (each dimensionless): ``position`` RMS position error / 1 mm; ``orientation`` RMS
 orientation error / 1 deg; ``effort`` RMS of tau / tau_limit; ``torque_limit`` a smooth penalty on
-torque beyond the motor limits; ``contact_force`` RMS of (F_ext + F_d) / 1 N; ``final_pose`` final
-position error / 1 mm. A diverged run adds ``divergence`` (a constant: finite loss, finite
+torque beyond the motor limits; ``torque_rate`` RMS of the torque's change per control period as a
+fraction of the limits (chatter: a setting at the edge of stability under delay and filtering
+rings there while its tracking error stays small); ``contact_force`` RMS of (F_ext + F_d) / 1 N;
+``final_pose`` final position error / 1 mm. A diverged run adds ``divergence`` (a constant: finite loss, finite
 gradient from the frozen trajectory).
 """
 
@@ -28,6 +30,13 @@ def effort(r: Result):
     return jnp.sqrt(jnp.mean(jnp.where(finite, r.tau / limit, 0.0) ** 2))
 
 
+def torque_rate(r: Result):
+    """RMS of the joint torques' change from one sample to the next, as fractions of their limits
+    (joints without a finite limit count 0)."""
+    finite, limit = finite_limit(r.tau_limit)
+    return jnp.sqrt(jnp.mean(jnp.where(finite, jnp.diff(r.tau, axis=-2) / limit, 0.0) ** 2))
+
+
 @dataclasses.dataclass(frozen=True)
 class Objective:
     """Weights of the terms (see the module docstring); static, hashable.
@@ -41,6 +50,7 @@ class Objective:
     orientation: float = 0.0
     effort: float = 0.0
     torque_limit: float = 0.0
+    torque_rate: float = 0.0
     contact_force: float = 0.0
     final_pose: float = 0.0
     divergence: float = 1e4
@@ -58,6 +68,7 @@ class Objective:
             "orientation": lambda: metrics.rms_orientation_error(r) / DEG,
             "effort": lambda: effort(r),
             "torque_limit": lambda: metrics.torque_limit_penalty(r),
+            "torque_rate": lambda: torque_rate(r),
             "contact_force": lambda: metrics.contact_force_rms_error(r, F_d),
             "final_pose": lambda: metrics.final_position_error(r) / MM,
         }

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import jaximp
-from jaximp import JaximpError, metrics, param
+from jaximp import JaximpError, metrics, objectives, param
 from jaximp.objectives import Objective
 from jaximp.scenario import Scenario
 from jaximp.tuning import tune
@@ -243,3 +243,21 @@ def test_tune_shards_starts_and_scenarios_across_devices():
     np.testing.assert_allclose(runs["sharded"], runs["alone"], rtol=1e-5)
     np.testing.assert_allclose(runs["padded"], runs["one_device"], rtol=1e-5)
     assert runs["padded"].shape == (4, 3) and runs["alone"][-1] < runs["alone"][0]
+
+
+def test_torque_rate_term_flags_chatter_and_has_a_correct_gradient(planar, x64):
+    ref = planar_reference(planar)
+    delayed = jaximp.Actuator(saturation="smooth", delay=2)
+    objective = Objective(position=1.0, torque_rate=100.0)
+
+    def run(K, B):
+        return jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B), q0=Q0, actuator=delayed)
+
+    K, B = jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5])
+    fd_check(lambda K, B: objective(run(K, B), jnp.zeros(6)), K, B)
+    # Stiff and lightly damped under a 2 ms delay the torque rings; the tracking term alone would
+    # not tell (both errors are small over this short move).
+    longer = planar_reference(planar, duration=0.3)
+    calm, ringing = (float(objectives.torque_rate(jaximp.simulate(planar, longer, jaximp.Gains(K=k, B=b), q0=Q0, actuator=delayed)))
+                     for k, b in ((K, B), (K * 100, B * 0.2)))
+    assert ringing > 10 * calm, (calm, ringing)
