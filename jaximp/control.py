@@ -9,6 +9,15 @@ is ``Lambda de_dot_dot + B de + K e = -F_ext``: the chosen spring and damper, wi
 task inertia. Lambda is computed with damped least squares whose damping grows smoothly as the
 smallest singular value of J drops below a threshold.
 
+``"hybrid"`` (hybrid force/position, Raibert and Craig 1981): a selection of task axes (base
+frame) is force-controlled, the others follow the impedance law. On a force axis ``i`` the
+commanded wrench is ``F_d + k_p e_F + k_i int e_F + B de`` with the force error ``e_F = F_d +
+F_ext`` (``F_ext``, the measured wrench on the end effector, is the environment's reaction: at the
+set point ``F_ext = -F_d``), the integral clamped to ``+-force_integral_limit`` (anti-windup) and
+the damping ``B`` of that axis kept, so the arm does not bounce as it makes contact. The force is
+measured one period late (the previous step's contact wrench), as a wrist sensor read by the
+controller would be.
+
 Here ``e = [p_d - p; log(R_d R^T)]`` and ``de = [v_d - v; w_d - w]`` (base axes).
 """
 
@@ -25,7 +34,7 @@ from jaximp.staging import spd_factor, spd_solve, staged, stager
 from jaximp.errors import JaximpError
 from jaximp.observation import Needs
 
-LAWS = ("jt", "full")
+LAWS = ("jt", "full", "hybrid")
 COMPENSATIONS = ("bias", "gravity")
 
 
@@ -144,7 +153,7 @@ class LawConfig:
     """Static options of the control law.
 
     Attributes:
-      law: ``"jt"`` or ``"full"``.
+      law: ``"jt"``, ``"full"`` or ``"hybrid"`` (see the module docstring).
       singular_threshold: smallest singular value of J (m or rad per rad) below which damped least
         squares starts damping Lambda's inversion.
       max_damping: damping ``lambda`` reached as the smallest singular value goes to zero.
@@ -158,6 +167,12 @@ class LawConfig:
         damping such as Menagerie's UR5e's 200 N m s/rad otherwise swamps the commanded damping).
       friction_speed: joint speed (rad/s or m/s) over which the friction-loss compensation
         reaches its full value.
+      force_axes: for ``law="hybrid"``, which of the 6 task axes ``[x, y, z, rx, ry, rz]`` (base
+        frame) are force-controlled (default: z, pressing on a table).
+      force_kp: proportional gain on the force error (dimensionless, N per N).
+      force_ki: integral gain on the force error (1/s).
+      force_integral_limit: bound on the force-error integral's contribution (N, N m): the
+        anti-windup clamp.
 
     Example:
       >>> LawConfig(law="full", singular_threshold=0.02, null_stiffness=5.0).law
@@ -172,6 +187,10 @@ class LawConfig:
     null_damping: float = 2.0
     compensate_friction: bool = False
     friction_speed: float = 0.01
+    force_axes: tuple[bool, ...] = (False, False, True, False, False, False)
+    force_kp: float = 0.5
+    force_ki: float = 20.0
+    force_integral_limit: float = 50.0
 
     def __post_init__(self):
         if self.law not in LAWS:
@@ -181,18 +200,25 @@ class LawConfig:
         for name in ("singular_threshold", "max_damping", "friction_speed"):
             if not getattr(self, name) > 0:
                 raise JaximpError(f"{name} must be positive, got {getattr(self, name)!r}")
-        for name in ("null_stiffness", "null_damping"):
+        for name in ("null_stiffness", "null_damping", "force_kp", "force_ki", "force_integral_limit"):
             if not getattr(self, name) >= 0:
                 raise JaximpError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+        axes = tuple(self.force_axes)
+        if len(axes) != 6 or not all(isinstance(a, (bool, np.bool_)) for a in axes):
+            raise JaximpError(f"force_axes must be 6 booleans, one per task axis [x, y, z, rx, ry, rz], got {self.force_axes!r}")
+        object.__setattr__(self, "force_axes", tuple(bool(a) for a in axes))
+        if self.law == "hybrid" and not any(axes):
+            raise JaximpError("law='hybrid' needs at least one force-controlled axis in force_axes (else use law='jt')")
+
+
+def _times(g, v):
+    """A diagonal ``(6,)`` or full ``(6, 6)`` gain times ``v (6,)``."""
+    return linalg.matvec(g, v) if _is_matrix(g) else g * v
 
 
 def impedance_wrench(gains: Gains, e, de):
     """``F_d + K e + B de`` ``(6,)`` for diagonal or full gains."""
-
-    def times(g, v):
-        return linalg.matvec(g, v) if _is_matrix(g) else g * v
-
-    return gains.F_d + times(gains.K, e) + times(gains.B, de)
+    return gains.F_d + _times(gains.K, e) + _times(gains.B, de)
 
 
 def dls_damping(s_min_sq, config: LawConfig):
@@ -229,7 +255,13 @@ def joint_friction(damping, frictionloss, dq, speed, dq_step=0.0):
     return damping * (dq + dq_step) + frictionloss * jnp.tanh(dq / speed)
 
 
-def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None):
+def initial_state(config: LawConfig, dtype):
+    """The law's own state at the start of a run: the force-error integral ``(6,)`` of the
+    hybrid law (zeros; unused by the others)."""
+    return jnp.zeros(6, dtype)
+
+
+def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None, state=None, force=None, dt=None):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
@@ -240,12 +272,19 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
         unstaged, XLA fuses each factor entry into every consumer and recomputes it there).
       friction: ``(damping (nv,), frictionloss (nv,), step)`` of the model and the physics step
         (s), for ``config.compensate_friction``.
+      state, force, dt: for ``law="hybrid"``: the force-error integral ``(6,)`` (from
+        :func:`initial_state`), the measured external wrench ``(6,)`` and the control period (s).
+
+    Returns:
+      ``tau (nv,)``, or ``(tau, state)`` for the hybrid law (the integral updated).
     """
     stage = stager(token)
     p_d, R_d, v_d, a_d = ref
     e = kinematics.pose_error(p_d, R_d, obs.position, obs.rotation)
     de = v_d - obs.twist
     F = impedance_wrench(gains, e, de)
+    if config.law == "hybrid":
+        F, state = _hybrid_wrench(gains, config, e, de, F, state, force, dt)
     J = obs.jacobian
     if config.law == "full":
         # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
@@ -259,7 +298,18 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
         damping, frictionloss, step = friction
         # Over one step the law expects qacc = M^-1 J^T F (the null-space torque aside).
         tau = tau + joint_friction(damping, frictionloss, obs.qvel, config.friction_speed, step * linalg.matvec(obs.minv_jt, F))
-    return tau
+    return (tau, state) if config.law == "hybrid" else tau
+
+
+def _hybrid_wrench(gains: Gains, config: LawConfig, e, de, F_impedance, integral, force, dt):
+    """The hybrid law's wrench ``(6,)`` and its updated force-error integral: impedance on the
+    motion axes, PI force control plus the axis' damping on the force axes."""
+    S = jnp.asarray(config.force_axes, e.dtype)
+    e_F = gains.F_d + force
+    limit = config.force_integral_limit / max(config.force_ki, 1e-12)
+    integral = jnp.clip(integral + dt * e_F * S, -limit, limit)
+    F_force = gains.F_d + config.force_kp * e_F + config.force_ki * integral + _times(gains.B, de)
+    return S * F_force + (1.0 - S) * F_impedance, integral
 
 
 def _task_inertia_inverse(J, minv_jt, shift):

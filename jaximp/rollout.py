@@ -58,13 +58,16 @@ class SimConfig:
 @dataclasses.dataclass(frozen=True)
 class Carry:
     """Scan state: the engine's state, the delay buffer ``(delay, nv)``, the sensor's state (last
-    measured q and velocity estimate, ``(nv,)`` each), the motor torque ``(nv,)``, divergence
-    bookkeeping."""
+    measured q and velocity estimate, ``(nv,)`` each), the motor torque ``(nv,)``, the law's state
+    (:func:`jaximp.control.initial_state`), the last measured external wrench ``(6,)``,
+    divergence bookkeeping."""
 
     state: object
     buffer: jax.Array
     sensor: tuple
     motor: jax.Array
+    law: jax.Array
+    force: jax.Array
     alive: jax.Array
     diverged_step: jax.Array
 
@@ -82,6 +85,8 @@ def initial_carry(engine, config: SimConfig, q0, dq0) -> Carry:
         buffer=jnp.zeros((config.actuator.delay, nv), q0.dtype),
         sensor=act.initial_sensor(config.actuator, q0, dq0),
         motor=jnp.zeros(nv, q0.dtype),
+        law=control.initial_state(config.law, q0.dtype),
+        force=jnp.zeros(6, q0.dtype),
         alive=jnp.array(True),
         diverged_step=jnp.array(-1, jnp.int32),
     )
@@ -104,7 +109,11 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     else:
         seen = obs
     model = engine.arm.mj_model
-    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss, engine.dt))
+    law_state = carry.law
+    tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss, engine.dt),
+                             law_state, carry.force, period)
+    if config.law.law == "hybrid":
+        tau_cmd, law_state = tau_cmd
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(actuator, carry.buffer, tau_cmd, limit)
     tau = act.motor(actuator, carry.motor, tau, period)
@@ -145,7 +154,8 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
         e=kinematics.pose_error(p_d, R_d, obs.position, obs.rotation),
         J=obs.jacobian,
     )
-    return Carry(new_state, buffer, sensor, tau, alive, diverged_step), sample
+    law_state = jnp.where(alive, law_state, carry.law)
+    return Carry(new_state, buffer, sensor, tau, law_state, F_ext, alive, diverged_step), sample
 
 
 def rollout(

@@ -269,3 +269,19 @@ def test_substeps_must_be_a_positive_integer(arm):
     for bad in (0, 2.5, True):
         with pytest.raises(JaximpError, match="substeps must be a positive integer"):
             jaximp.simulate(arm, sc.reference, sc.gains, q0=start_pose(arm, sc), substeps=bad)
+
+
+def test_hybrid_law_holds_the_force_on_a_surface_that_is_not_where_the_path_says(arm):
+    """The wall scene with the table 1 cm lower than the reference expects: impedance presses
+    with F_d plus K times the 1 cm (10 % off at K = 100 N/m), the hybrid law's force integral
+    removes that; F_z over the last 0.5 s within 5 % of the 10 N asked for."""
+    sc = scenario.wall(arm, duration=1.0, settle=1.5)
+    lower = dataclasses.replace(sc.wall, point=(sc.wall.point[0], sc.wall.point[1], sc.wall.point[2] - 0.01))
+    q0 = start_pose(arm, sc)
+    force = {}
+    for law in ("jt", "hybrid"):
+        r = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=lower, law=law)
+        assert not bool(r.diverged)
+        force[law] = np.asarray(r.F_ext)[-500:, 2]
+    np.testing.assert_allclose(force["hybrid"], 10.0, rtol=0.05)
+    assert abs(force["jt"].mean() - 10.0) > 0.5, force["jt"].mean()

@@ -129,9 +129,14 @@ def test_gains_bad_input(kwargs, message):
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        (dict(law="pid"), "unknown law 'pid'; choose one of \\('jt', 'full'\\)"),
+        (dict(law="pid"), "unknown law 'pid'; choose one of \\('jt', 'full', 'hybrid'\\)"),
         (dict(compensation="none"), "unknown compensation 'none'"),
         (dict(max_damping=0.0), "max_damping must be positive"),
+        (dict(friction_speed=0.0), "friction_speed must be positive"),
+        (dict(law="hybrid", force_axes=(False,) * 6), "needs at least one force-controlled axis"),
+        (dict(force_axes=(True, False)), "force_axes must be 6 booleans"),
+        (dict(force_axes=(1, 0, 0, 0, 0, 0)), "force_axes must be 6 booleans"),
+        (dict(force_ki=-1.0), "force_ki must be non-negative"),
     ],
 )
 def test_law_config_bad_input(kwargs, message):
