@@ -87,6 +87,18 @@ class Arm:
             self._mjx_cache[x64] = put_model(m)
         return self._mjx_cache[x64]
 
+    def site_kinematics(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """End-effector position ``(3,)``, rotation ``(3, 3)`` and Jacobian ``(6, nv)`` (rows
+        [v; w], base axes) at ``q (nv,)``, from C MuJoCo in float64: for set-up code outside
+        traces (:mod:`jaximp.kinematics` is the JAX version)."""
+        data = mujoco.MjData(self.mj_model)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(self.mj_model, data)
+        mujoco.mj_comPos(self.mj_model, data)
+        J = np.zeros((6, self.nv))
+        mujoco.mj_jacSite(self.mj_model, data, J[:3], J[3:], self.ee_site_id)
+        return data.site_xpos[self.ee_site_id].copy(), data.site_xmat[self.ee_site_id].reshape(3, 3).copy(), J
+
     def dof_to_ctrl(self) -> np.ndarray:
         """``(nu, nv)`` matrix turning joint torques into actuator controls (ctrl = S @ tau)."""
         S = np.zeros((self.mj_model.nu, self.nv))

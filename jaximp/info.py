@@ -47,14 +47,7 @@ def summary(arm: Arm) -> str:
         if arm.welded.dropped:
             lines.append(f"  dropped with them: {', '.join(arm.welded.dropped)}")
     # C MuJoCo in float64: a summary needs exact numbers, not a JAX compile.
-    d = mujoco.MjData(m)
-    d.qpos[:] = arm.home
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)
-    p = d.site_xpos[arm.ee_site_id]
-    R = d.site_xmat[arm.ee_site_id].reshape(3, 3)
-    J = np.zeros((6, arm.nv))
-    mujoco.mj_jacSite(m, d, J[:3], J[3:], arm.ee_site_id)
+    p, R, J = arm.site_kinematics(arm.home)
     rpy = np.degrees([np.arctan2(R[2, 1], R[2, 2]), np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0])), np.arctan2(R[1, 0], R[0, 0])])
     s = np.linalg.svd(J, compute_uv=False)
     cond = s[0] / s[-1] if s[-1] > 0 else np.inf

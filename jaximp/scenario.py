@@ -85,12 +85,11 @@ def endpoints(arm: Arm) -> tuple[tuple, tuple, np.ndarray | None]:
     """
     if Path(arm.source) == bundled_path("puma560"):
         return START, END, None
+    p, R, _ = arm.site_kinematics(arm.home)
+    start = np.concatenate([p, matrix_to_rpy(R)])
     data = mujoco.MjData(arm.mj_model)
     data.qpos[:] = arm.home
     mujoco.mj_kinematics(arm.mj_model, data)
-    p = data.site_xpos[arm.ee_site_id].copy()
-    R = data.site_xmat[arm.ee_site_id].reshape(3, 3)
-    start = np.concatenate([p, matrix_to_rpy(R)])
     base = data.xanchor[arm.mj_model.dof_jntid[0]]
     step = min(0.1, 0.2 * float(np.linalg.norm(p - base)))
     for direction in np.vstack([np.eye(3), -np.eye(3)])[[0, 3, 1, 4, 2, 5]]:

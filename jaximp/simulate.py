@@ -7,7 +7,6 @@ import warnings
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from jaximp import actuator as act
@@ -209,14 +208,7 @@ def _warn_joint_damping(arm: Arm, gains: control.Gains, q0: np.ndarray) -> None:
     damping = arm.mj_model.dof_damping
     if not np.any(damping > 0):
         return
-    m = arm.mj_model
-    data = mujoco.MjData(m)
-    data.qpos[:] = q0
-    mujoco.mj_kinematics(m, data)
-    mujoco.mj_comPos(m, data)
-    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    mujoco.mj_jacSite(m, data, jacp, jacr, arm.ee_site_id)
-    J = np.vstack([jacp, jacr])
+    _, _, J = arm.site_kinematics(q0)
     commanded = np.einsum("ij,ik,kj->j", J, np.asarray(gains.matrices()[1], float), J)
     over = np.flatnonzero(damping > commanded)
     if over.size:
