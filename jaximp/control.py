@@ -261,7 +261,18 @@ def initial_state(config: LawConfig, dtype):
     return jnp.zeros(6, dtype)
 
 
-def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None, state=None, force=None, dt=None):
+def advance_state(config: LawConfig, gains: Gains, state, force, dt):
+    """The law's state one control period on, given the measured external wrench ``force (6,)``
+    and the period ``dt`` (s): the hybrid law integrates its force error on the force axes,
+    clamped so the integral term stays within ``force_integral_limit`` (anti-windup)."""
+    if config.law != "hybrid":
+        return state
+    S = jnp.asarray(config.force_axes, state.dtype)
+    limit = config.force_integral_limit / max(config.force_ki, 1e-12)
+    return jnp.clip(state + dt * S * (gains.F_d + force), -limit, limit)
+
+
+def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None, state=None, force=None):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
@@ -272,11 +283,8 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
         unstaged, XLA fuses each factor entry into every consumer and recomputes it there).
       friction: ``(damping (nv,), frictionloss (nv,), step)`` of the model and the physics step
         (s), for ``config.compensate_friction``.
-      state, force, dt: for ``law="hybrid"``: the force-error integral ``(6,)`` (from
-        :func:`initial_state`), the measured external wrench ``(6,)`` and the control period (s).
-
-    Returns:
-      ``tau (nv,)``, or ``(tau, state)`` for the hybrid law (the integral updated).
+      state, force: for ``law="hybrid"``: its force-error integral ``(6,)`` (from
+        :func:`advance_state`) and the measured external wrench ``(6,)``.
     """
     stage = stager(token)
     p_d, R_d, v_d, a_d = ref
@@ -284,7 +292,7 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
     de = v_d - obs.twist
     F = impedance_wrench(gains, e, de)
     if config.law == "hybrid":
-        F, state = _hybrid_wrench(gains, config, e, de, F, state, force, dt)
+        F = _hybrid_wrench(gains, config, de, F, state, force)
     J = obs.jacobian
     if config.law == "full":
         # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
@@ -298,18 +306,15 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
         damping, frictionloss, step = friction
         # Over one step the law expects qacc = M^-1 J^T F (the null-space torque aside).
         tau = tau + joint_friction(damping, frictionloss, obs.qvel, config.friction_speed, step * linalg.matvec(obs.minv_jt, F))
-    return (tau, state) if config.law == "hybrid" else tau
+    return tau
 
 
-def _hybrid_wrench(gains: Gains, config: LawConfig, e, de, F_impedance, integral, force, dt):
-    """The hybrid law's wrench ``(6,)`` and its updated force-error integral: impedance on the
-    motion axes, PI force control plus the axis' damping on the force axes."""
-    S = jnp.asarray(config.force_axes, e.dtype)
-    e_F = gains.F_d + force
-    limit = config.force_integral_limit / max(config.force_ki, 1e-12)
-    integral = jnp.clip(integral + dt * e_F * S, -limit, limit)
-    F_force = gains.F_d + config.force_kp * e_F + config.force_ki * integral + _times(gains.B, de)
-    return S * F_force + (1.0 - S) * F_impedance, integral
+def _hybrid_wrench(gains: Gains, config: LawConfig, de, F_impedance, integral, force):
+    """The hybrid law's wrench ``(6,)``: impedance on the motion axes, PI force control plus the
+    axis' damping on the force axes."""
+    S = jnp.asarray(config.force_axes, de.dtype)
+    F_force = gains.F_d + config.force_kp * (gains.F_d + force) + config.force_ki * integral + _times(gains.B, de)
+    return S * F_force + (1.0 - S) * F_impedance
 
 
 def _task_inertia_inverse(J, minv_jt, shift):

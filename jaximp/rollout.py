@@ -109,11 +109,9 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     else:
         seen = obs
     model = engine.arm.mj_model
-    law_state = carry.law
+    law_state = control.advance_state(config.law, gains, carry.law, carry.force, period)
     tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss, engine.dt),
-                             law_state, carry.force, period)
-    if config.law.law == "hybrid":
-        tau_cmd, law_state = tau_cmd
+                             law_state, carry.force)
     limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(actuator, carry.buffer, tau_cmd, limit)
     tau = act.motor(actuator, carry.motor, tau, period)
