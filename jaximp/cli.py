@@ -311,8 +311,8 @@ def _run_options(parser, gains_help: str) -> None:
     parser.add_argument("--torque-limits", type=float, nargs="+", metavar="N_M", help="with --arm: joint torque limits (N m)")
     parser.add_argument("--compensate-friction", action="store_true",
                         help="cancel the model's joint damping and friction loss in the law (Menagerie arms' servo damping)")
-    parser.add_argument("--law", choices=["jt", "full", "hybrid"], default="jt",
-                        help="jt, full (impedance) or hybrid (force control along z, impedance on the other axes)")
+    parser.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt",
+                        help="jt, full (impedance), hybrid (force control along z, impedance on the other axes) or admittance")
     parser.add_argument("--gains", help=gains_help)
     parser.add_argument("--scene", choices=["none", "wall"], default="none", help="wall: slide along a table pressing 10 N")
     parser.add_argument("--duration", type=float, default=5.0, help="s (default 5)")
@@ -351,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tun = sub.add_parser("tune", help="tune K and B by gradient descent on the default scenario")
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
-    tun.add_argument("--law", choices=["jt", "full", "hybrid"], default="jt")
+    tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
     tun.add_argument("--steps", type=int, default=100, help="update steps (default 100)")
     tun.add_argument("--lr", type=float, default=2.0,
                      help="initial Adam learning rate on the bounded log-gains, cosine-decayed to 2%% (default 2)")

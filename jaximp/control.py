@@ -18,6 +18,14 @@ the damping ``B`` of that axis kept, so the arm does not bounce as it makes cont
 measured one period late (the previous step's contact wrench), as a wrist sensor read by the
 controller would be.
 
+``"admittance"``: an outer loop moves a compliant reference ``x_c = x_d + dx`` (the rotation
+``exp(dx_rot) R_d``) by the virtual dynamics ``M_d ddx + B ddx_dot + K dx = F_ext + F_d`` under the
+measured wrench (jaximp's signs: ``F_ext`` acts on the arm, so at the set point ``F_ext = -F_d``),
+integrated once per period; an inner loop, operational-space position control with
+``inner_stiffness`` and ``inner_damping`` per unit of task inertia, makes the arm follow ``x_c``.
+Stiff and accurate in free space (the inner loop's gains, not ``K``, set the tracking), it is the
+form position-controlled industrial arms run.
+
 Here ``e = [p_d - p; log(R_d R^T)]`` and ``de = [v_d - v; w_d - w]`` (base axes).
 """
 
@@ -29,12 +37,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaximp import kinematics, linalg, pytree
+from jaximp import kinematics, linalg, pytree, rotation
 from jaximp.staging import spd_factor, spd_solve, staged, stager
 from jaximp.errors import JaximpError
 from jaximp.observation import Needs
 
-LAWS = ("jt", "full", "hybrid")
+LAWS = ("jt", "full", "hybrid", "admittance")
 COMPENSATIONS = ("bias", "gravity")
 
 
@@ -153,7 +161,7 @@ class LawConfig:
     """Static options of the control law.
 
     Attributes:
-      law: ``"jt"``, ``"full"`` or ``"hybrid"`` (see the module docstring).
+      law: ``"jt"``, ``"full"``, ``"hybrid"`` or ``"admittance"`` (see the module docstring).
       singular_threshold: smallest singular value of J (m or rad per rad) below which damped least
         squares starts damping Lambda's inversion.
       max_damping: damping ``lambda`` reached as the smallest singular value goes to zero.
@@ -173,6 +181,10 @@ class LawConfig:
       force_ki: integral gain on the force error (1/s).
       force_integral_limit: bound on the force-error integral's contribution (N, N m): the
         anti-windup clamp.
+      admittance_mass: for ``law="admittance"``, the virtual inertia ``M_d`` of the compliant
+        reference: translational (kg) and rotational (kg m^2).
+      inner_stiffness, inner_damping: the admittance law's inner position loop, per unit of task
+        inertia (1/s^2 and 1/s; the defaults give a critically damped 8 Hz loop).
 
     Example:
       >>> LawConfig(law="full", singular_threshold=0.02, null_stiffness=5.0).law
@@ -191,6 +203,9 @@ class LawConfig:
     force_kp: float = 0.5
     force_ki: float = 20.0
     force_integral_limit: float = 50.0
+    admittance_mass: tuple[float, float] = (10.0, 1.0)
+    inner_stiffness: float = 2500.0
+    inner_damping: float = 100.0
 
     def __post_init__(self):
         if self.law not in LAWS:
@@ -203,6 +218,14 @@ class LawConfig:
         for name in ("null_stiffness", "null_damping", "force_kp", "force_ki", "force_integral_limit"):
             if not getattr(self, name) >= 0:
                 raise JaximpError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+        for name in ("inner_stiffness", "inner_damping"):
+            if not getattr(self, name) > 0:
+                raise JaximpError(f"{name} must be positive, got {getattr(self, name)!r}")
+        mass = tuple(self.admittance_mass)
+        if len(mass) != 2 or not all(isinstance(m, (int, float)) and m > 0 for m in mass):
+            raise JaximpError(f"admittance_mass must be 2 positive numbers (translational kg, rotational kg m^2), "
+                              f"got {self.admittance_mass!r}")
+        object.__setattr__(self, "admittance_mass", tuple(float(m) for m in mass))
         axes = tuple(self.force_axes)
         if len(axes) != 6 or not all(isinstance(a, (bool, np.bool_)) for a in axes):
             raise JaximpError(f"force_axes must be 6 booleans, one per task axis [x, y, z, rx, ry, rz], got {self.force_axes!r}")
@@ -241,7 +264,8 @@ def smallest_singular_value_sq(J, stage=None):
 
 def needs(config: LawConfig, nv: int):
     """Which optional quantities (:class:`jaximp.observation.Needs`) the law reads."""
-    return Needs(minv_jt=config.law == "full" or nv > 6 or config.compensate_friction, jdot_dq=config.law == "full",
+    task_inertia = config.law in ("full", "admittance")
+    return Needs(minv_jt=task_inertia or nv > 6 or config.compensate_friction, jdot_dq=task_inertia,
                  gravity=config.compensation == "gravity")
 
 
@@ -256,15 +280,26 @@ def joint_friction(damping, frictionloss, dq, speed, dq_step=0.0):
 
 
 def initial_state(config: LawConfig, dtype):
-    """The law's own state at the start of a run: the force-error integral ``(6,)`` of the
-    hybrid law (zeros; unused by the others)."""
-    return jnp.zeros(6, dtype)
+    """The law's own state at the start of a run (zeros): the admittance law's compliant offset
+    and its rate ``(12,)``, the hybrid law's force-error integral ``(6,)`` (unused by the others)."""
+    return jnp.zeros(12 if config.law == "admittance" else 6, dtype)
+
+
+def _admittance_acceleration(config: LawConfig, gains: Gains, state, force):
+    """``ddx (6,)`` of the compliant offset ``state = (dx, ddx_dot)`` under the measured wrench."""
+    dx, dv = state[:6], state[6:]
+    m = jnp.repeat(jnp.asarray(config.admittance_mass, state.dtype), 3)
+    return (force + gains.F_d - _times(gains.K, dx) - _times(gains.B, dv)) / m
 
 
 def advance_state(config: LawConfig, gains: Gains, state, force, dt):
     """The law's state one control period on, given the measured external wrench ``force (6,)``
     and the period ``dt`` (s): the hybrid law integrates its force error on the force axes,
     clamped so the integral term stays within ``force_integral_limit`` (anti-windup)."""
+    if config.law == "admittance":
+        # Semi-implicit Euler: the rate first, then the offset with the new rate.
+        dv = state[6:] + dt * _admittance_acceleration(config, gains, state, force)
+        return jnp.concatenate([state[:6] + dt * dv, dv])
     if config.law != "hybrid":
         return state
     S = jnp.asarray(config.force_axes, state.dtype)
@@ -294,7 +329,14 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
     if config.law == "hybrid":
         F = _hybrid_wrench(gains, config, de, F, state, force)
     J = obs.jacobian
-    if config.law == "full":
+    if config.law == "admittance":
+        # The inner loop: follow the compliant reference as a stiff, inertia-weighted spring.
+        dx, dv = state[:6], state[6:]
+        e_c = kinematics.pose_error(p_d + dx[:3], rotation.exp(dx[3:]) @ R_d, obs.position, obs.rotation)
+        a_d = a_d + _admittance_acceleration(config, gains, state, force) + config.inner_stiffness * e_c \
+            + config.inner_damping * (v_d + dv - obs.twist)
+        F = jnp.zeros_like(F)
+    if config.law in ("full", "admittance"):
         # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
         lam_sq = dls_damping(smallest_singular_value_sq(J, stage), config)
         A = stage(_task_inertia_inverse, J, obs.minv_jt, lam_sq)

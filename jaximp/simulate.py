@@ -146,7 +146,8 @@ def simulate(
       gains: :class:`jaximp.Gains` (unbatched; use :func:`jaximp.sweep` for many settings).
       q0: ``(nv,)`` initial joints; default: inverse kinematics of the first reference pose.
       dq0: ``(nv,)`` initial joint velocities (default zero).
-      law: ``"jt"``, ``"full"`` (impedance) or ``"hybrid"`` (force control on some axes; see :mod:`jaximp.control`).
+      law: ``"jt"``, ``"full"`` (impedance), ``"hybrid"`` (force control on some axes) or
+        ``"admittance"`` (see :mod:`jaximp.control`).
       f_ext: ``(T, 6)`` wrench applied on the end effector (see :mod:`jaximp.external`).
       scene: a :class:`jaximp.Wall` for contact, or None.
       actuator: :class:`jaximp.Actuator` (default: hard saturation at the motor limits).

@@ -285,3 +285,19 @@ def test_hybrid_law_holds_the_force_on_a_surface_that_is_not_where_the_path_says
         force[law] = np.asarray(r.F_ext)[-500:, 2]
     np.testing.assert_allclose(force["hybrid"], 10.0, rtol=0.05)
     assert abs(force["jt"].mean() - 10.0) > 0.5, force["jt"].mean()
+
+
+def test_admittance_law_presses_with_F_d_and_tracks_free_space_stiffly(arm):
+    """The classic contrast: admittance follows its reference stiffly (free space: micrometres,
+    where the J^T impedance law lags by millimetres) and makes a harder contact than
+    operational-space impedance (a higher force peak as it lands), then settles at F_d."""
+    sc = scenario.wall(arm, duration=1.0, settle=1.5)
+    q0 = start_pose(arm, sc)
+    runs = {law: jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=sc.wall, law=law) for law in ("full", "admittance")}
+    force = {law: np.asarray(r.F_ext)[:, 2] for law, r in runs.items()}
+    np.testing.assert_allclose(force["admittance"][-500:], 10.0, rtol=0.05)
+    assert force["admittance"].max() > 1.5 * force["full"].max(), (force["admittance"].max(), force["full"].max())
+    free = scenario.default(arm, duration=1.0)
+    errors = {law: float(metrics.rms_position_error(jaximp.simulate(arm, free.reference, free.gains, law=law)))
+              for law in ("jt", "admittance")}
+    assert errors["admittance"] < 1e-4 < errors["jt"], errors

@@ -129,7 +129,10 @@ def test_gains_bad_input(kwargs, message):
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        (dict(law="pid"), "unknown law 'pid'; choose one of \\('jt', 'full', 'hybrid'\\)"),
+        (dict(law="pid"), "unknown law 'pid'; choose one of \\('jt', 'full', 'hybrid', 'admittance'\\)"),
+        (dict(admittance_mass=(1.0,)), "admittance_mass must be 2 positive numbers"),
+        (dict(admittance_mass=(1.0, 0.0)), "admittance_mass must be 2 positive numbers"),
+        (dict(inner_stiffness=0.0), "inner_stiffness must be positive"),
         (dict(compensation="none"), "unknown compensation 'none'"),
         (dict(max_damping=0.0), "max_damping must be positive"),
         (dict(friction_speed=0.0), "friction_speed must be positive"),

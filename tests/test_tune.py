@@ -47,18 +47,18 @@ def fd_check(loss, K, B, rel=1e-4):
     assert abs(float(fd) - ad) <= rel * abs(ad), (float(fd), ad)
 
 
-@pytest.mark.parametrize("case", ["jt", "full", "wall", "hybrid"])
+@pytest.mark.parametrize("case", ["jt", "full", "wall", "hybrid", "admittance"])
 def test_gradient_matches_finite_differences(planar, x64, case):
     ref = planar_reference(planar)
     wall = None
-    if case in ("wall", "hybrid"):
+    if case in ("wall", "hybrid", "admittance"):
         # A wall just beyond the start, across the direction of motion.
         x0 = ref.position[0]
         direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
         wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
-    law = {"full": "full", "hybrid": "hybrid"}.get(case, "jt")
+    law = case if case in ("full", "hybrid", "admittance") else "jt"
     smooth = jaximp.Actuator(saturation="smooth")
-    F_d = jnp.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0]) if case == "hybrid" else jnp.zeros(6)
+    F_d = jnp.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0]) if case in ("hybrid", "admittance") else jnp.zeros(6)
 
     def loss(K, B):
         r = jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B, F_d=F_d), q0=Q0, law=law, scene=wall, actuator=smooth)
