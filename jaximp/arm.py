@@ -393,8 +393,7 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
     joint_range = np.tile([-np.inf, np.inf], (model.nv, 1))
     lim = model.jnt_limited.astype(bool)
     joint_range[lim] = model.jnt_range[lim]
-    key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "home")
-    home = model.key_qpos[key].copy() if key >= 0 else model.qpos0.copy()
+    home = model_files.home_qpos(model).copy()
     return Arm(
         name=spec.modelname or path.stem,
         source=str(path),

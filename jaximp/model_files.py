@@ -109,7 +109,7 @@ def weld_branches(spec: mujoco.MjSpec, model: mujoco.MjModel, ee_body: int, weld
     if not welded:
         return Welded()
 
-    qpos = _home_qpos(model).copy()
+    qpos = home_qpos(model).copy()
     for name, value in weld.items():
         j = names[name]
         if int(model.jnt_type[j]) not in _SCALAR_JOINTS:
@@ -148,7 +148,8 @@ def _spec_item(items, by_name, model, obj, i: int):
     return by_name(name) if name else list(items)[i]
 
 
-def _home_qpos(model: mujoco.MjModel) -> np.ndarray:
+def home_qpos(model: mujoco.MjModel) -> np.ndarray:
+    """The "home" keyframe's qpos, else ``qpos0`` (a view: copy before changing it)."""
     key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "home")
     return model.key_qpos[key] if key >= 0 else model.qpos0
 
