@@ -225,3 +225,15 @@ def friction(actuator: Actuator, dq):
     coulomb = jnp.asarray(actuator.coulomb, dq.dtype)
     viscous = jnp.asarray(actuator.viscous, dq.dtype)
     return coulomb * jnp.tanh(dq / actuator.coulomb_speed) + viscous * dq
+
+
+def servo_torque(servo: dict, ctrl, q, dq):
+    """Joint torques ``(nv,)`` of MuJoCo position servos (``servo``: the arrays of
+    :func:`jaximp.model_files.servo_table`) commanded to ``ctrl (nv,)`` at ``q, dq (nv,)``, as
+    MuJoCo computes them: ``force = gain ctrl + b0 + b1 (gear q) + b2 (gear dq)``, the control
+    clipped to its ctrlrange and the force to its forcerange, times the gear."""
+    const = {k: jnp.asarray(v, q.dtype) for k, v in servo.items()}
+    gear, bias = const["gear"], const["bias"]
+    ctrl = jnp.clip(ctrl, const["ctrlrange"][:, 0], const["ctrlrange"][:, 1])
+    force = const["gain"] * ctrl + bias[:, 0] + bias[:, 1] * gear * q + bias[:, 2] * gear * dq
+    return gear * jnp.clip(force, const["forcerange"][:, 0], const["forcerange"][:, 1])

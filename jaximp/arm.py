@@ -43,12 +43,13 @@ class Arm:
       torque_limit: ``(nv,)`` symmetric joint torque limits (N m); ``inf`` where unlimited.
       home: ``(nv,)`` home configuration (keyframe "home" if the model has one, else ``qpos0``).
       actuator_dof: ``(nu,)`` dof driven by each actuator; ``actuator_gear`` its gear.
-      servos: the file's servos that torque motors replaced (``actuators="replace"``), with
-        their gains and ranges; empty when the file had torque motors.
+      servos: the file's servos that torque motors replaced, with their gains and ranges; empty
+        when the file had torque motors.
       welded: the joints welded off the chain to the end effector (a gripper's fingers) and what
         was dropped with them (:class:`jaximp.model_files.Welded`).
-      servo_driven: True when the file's servos were kept (``actuators="keep"``): no impedance
-        law can drive such an arm (they command joint torques).
+      servo_driven: True when the file's position servos were kept (``actuators="keep"``): the
+        joints' torques are then the servos' (:func:`jaximp.actuator.servo_torque` of
+        ``servos``), and only ``law="admittance"``, which commands joint positions, drives them.
     """
 
     name: str
@@ -138,8 +139,9 @@ def with_payload(arm: Arm, mass: float, com=(0.0, 0.0, 0.0), radius: float = 0.0
         model = spec.compile()
     except Exception as exc:
         raise ArmError(f"MuJoCo could not compile {arm.name} with a payload: {exc}") from exc
-    loaded = _make_arm(model, spec, Path(arm.source), arm.ee_site, arm.torque_limit, keep=arm.servo_driven)
-    return dataclasses.replace(loaded, name=f"{arm.name}+{mass:g}kg", servos=arm.servos, welded=arm.welded)
+    loaded = _make_arm(model, spec, Path(arm.source), arm.ee_site, arm.torque_limit)
+    return dataclasses.replace(loaded, name=f"{arm.name}+{mass:g}kg", servos=arm.servos, welded=arm.welded,
+                               servo_driven=arm.servo_driven)
 
 
 @functools.lru_cache(maxsize=8)
@@ -196,7 +198,8 @@ def load_arm(
         Menagerie arm ships with): ``"replace"`` them by torque motors on the same joints, limited
         by the servo's ``forcerange`` (else the joint's ``actuatorfrcrange``, else
         ``torque_limits``, else unlimited, with a warning), their parameters kept in
-        ``Arm.servos``; ``"keep"`` them (no impedance law can drive them); ``"error"``.
+        ``Arm.servos``; ``"keep"`` them: plain position servos on every joint, evaluated by jaximp
+        and driven by ``law="admittance"`` (``Arm.servo_driven``); ``"error"``.
       weld: values (rad or m) at which to weld joints off the chain from the base to the end
         effector, such as a gripper's fingers; every such joint is welded, by default at the
         "home" keyframe (else at ``qpos0``), and tendons, equalities, actuators and sensors that
@@ -245,12 +248,12 @@ def load_arm(
         raise ArmError(f"{path} has no actuators; pass add_motors=True to give each joint a torque motor")
     else:
         _add_motors(spec, path, torque_limits)
-    arm = _make_arm(_compile(spec, path), spec, path, ee_site, torque_limits, keep=actuators == "keep")
+    arm = _make_arm(_compile(spec, path), spec, path, ee_site, torque_limits)
     unlimited = [s.joint for s in servos if not np.isfinite(arm.torque_limit[arm.joint_names.index(s.joint)])]
     if unlimited:
         warnings.warn(f"{path}: the servos of joints {unlimited} have no forcerange and the joints no "
                       "actuatorfrcrange: their torque motors are unlimited; pass torque_limits=", stacklevel=2)
-    return dataclasses.replace(arm, servos=servos, welded=welded)
+    return dataclasses.replace(arm, servos=servos, welded=welded, servo_driven=actuators == "keep" and bool(servos))
 
 
 def _parse(path: Path) -> mujoco.MjSpec:
@@ -350,7 +353,7 @@ def _check_limits(torque_limits, nv: int) -> np.ndarray:
     return limits
 
 
-def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: str, torque_limits, keep: bool = False) -> Arm:
+def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: str, torque_limits) -> Arm:
     if model.nq != model.nv:
         raise ArmError(f"{path}: nq={model.nq} != nv={model.nv}; only hinge and slide joints are supported")
     # A serial chain: each dof's parent is the previous dof.
@@ -363,7 +366,7 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
 
     nu = model.nu
     motor_ok = model_files.is_torque_motor(model)
-    if not keep and not np.all(motor_ok):
+    if not np.all(motor_ok):
         names = [model.actuator(i).name for i in np.flatnonzero(~motor_ok)]
         raise ArmError(
             f"{path}: actuators {names} are not direct joint torque motors (<motor joint=...>); "
@@ -382,11 +385,9 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
         )
     gear = model.actuator_gear[:, 0].copy()
     torque = np.full(model.nv, np.inf)
-    # A motor's torque is gear * ctrl (ctrlrange bounds it); a servo's force is its forcerange.
-    limited = model.actuator_ctrllimited.astype(bool) & motor_ok
+    # A motor's torque is gear * ctrl, which its ctrlrange bounds.
+    limited = model.actuator_ctrllimited.astype(bool)
     torque[act_dof[limited]] = np.abs(model.actuator_ctrlrange[limited]).min(axis=1) * np.abs(gear[limited])
-    forced = model.actuator_forcelimited.astype(bool) & ~motor_ok
-    torque[act_dof[forced]] = np.abs(model.actuator_forcerange[forced]).min(axis=1) * np.abs(gear[forced])
     if torque_limits is not None:
         torque = _check_limits(torque_limits, model.nv)
 
@@ -408,5 +409,4 @@ def _make_arm(model: mujoco.MjModel, spec: mujoco.MjSpec, path: Path, ee_site: s
         home=home,
         actuator_dof=act_dof.astype(int),
         actuator_gear=gear,
-        servo_driven=bool(keep and not np.all(motor_ok)),
     )

@@ -22,19 +22,22 @@ CACHE_HELP = "compile from scratch: no persistent compilation cache (also: JAXIM
 SIMULATE_KEYS = {
     "arm", "law", "gains", "scene", "f_ext", "f_ext_wrench", "f_ext_t0", "f_ext_t1", "duration", "dt",
     "out", "start", "end", "saturation", "dead_zone", "delay", "x64", "armature", "substeps", "animate",
-    "ee_site", "ee_body", "torque_limits", "compensate_friction",
+    "ee_site", "ee_body", "torque_limits", "compensate_friction", "actuators", "force_axes", "force_frame", "motion_law",
 }
 SWEEP_KEYS = {
     "arm", "armature", "law", "gains", "scene", "duration", "dt", "substeps", "saturation", "dead_zone", "delay",
     "k_scale", "b_scale", "lhs", "seed", "metric", "x64", "out", "ee_site", "ee_body", "torque_limits", "compensate_friction",
+    "actuators", "force_axes", "force_frame", "motion_law",
 }
+AXES = ("x", "y", "z", "rx", "ry", "rz")
 
 
 def _info(args) -> int:
     from jaximp.arm import load_arm
     from jaximp.info import summary
 
-    print(summary(load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, torque_limits=args.torque_limits)))
+    print(summary(load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, torque_limits=args.torque_limits,
+                           actuators=args.actuators)))
     return 0
 
 
@@ -97,13 +100,15 @@ def _arm(args):
     if args.arm is None:
         return scenario.default_arm()
     return load_arm(args.arm, ee_site=args.ee_site, ee_body=args.ee_body, armature=True if args.armature else None,
-                    torque_limits=args.torque_limits)
+                    torque_limits=args.torque_limits, actuators=getattr(args, "actuators", "replace"))
 
 
 def _law_config(args):
     from jaximp.control import LawConfig
 
-    return LawConfig(law=args.law, compensate_friction=args.compensate_friction)
+    return LawConfig(law=args.law, compensate_friction=args.compensate_friction,
+                     force_axes=tuple(axis in args.force_axes for axis in AXES), force_frame=args.force_frame,
+                     motion_law=args.motion_law)
 
 
 def _scenario(args):
@@ -311,8 +316,17 @@ def _run_options(parser, gains_help: str) -> None:
     parser.add_argument("--torque-limits", type=float, nargs="+", metavar="N_M", help="with --arm: joint torque limits (N m)")
     parser.add_argument("--compensate-friction", action="store_true",
                         help="cancel the model's joint damping and friction loss in the law (Menagerie arms' servo damping)")
+    parser.add_argument("--actuators", choices=["replace", "keep"], default="replace",
+                        help="with --arm: replace the file's position servos by torque motors (default), or keep them "
+                             "for --law admittance to drive")
     parser.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt",
-                        help="jt, full (impedance), hybrid (force control along z, impedance on the other axes) or admittance")
+                        help="jt, full (impedance), hybrid (force control on --force-axes, impedance on the others) or admittance")
+    parser.add_argument("--force-axes", nargs="+", choices=AXES, default=["z"], metavar="AXIS",
+                        help="--law hybrid: the force-controlled axes, of x y z rx ry rz (default z)")
+    parser.add_argument("--force-frame", choices=["base", "tool"], default="base",
+                        help="--law hybrid: the frame of --force-axes (default base)")
+    parser.add_argument("--motion-law", choices=["jt", "full"], default="jt",
+                        help="--law hybrid: impedance on the motion axes, jt or full (Khatib's operational-space form)")
     parser.add_argument("--gains", help=gains_help)
     parser.add_argument("--scene", choices=["none", "wall"], default="none", help="wall: slide along a table pressing 10 N")
     parser.add_argument("--duration", type=float, default=5.0, help="s (default 5)")
@@ -333,6 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--ee-site", default="ee", help="end-effector site name")
     info.add_argument("--ee-body", default=None, help="end-effector body/link name (instead of a site)")
     info.add_argument("--torque-limits", type=float, nargs="+", metavar="N_M", help="joint torque limits (N m) to use")
+    info.add_argument("--actuators", choices=["replace", "keep"], default="replace",
+                      help="replace the file's position servos by torque motors (default), or keep them")
     info.set_defaults(func=_info)
 
     sim = sub.add_parser("simulate", help="run the closed loop and write results and figures")

@@ -10,21 +10,25 @@ task inertia. Lambda is computed with damped least squares whose damping grows s
 smallest singular value of J drops below a threshold.
 
 ``"hybrid"`` (hybrid force/position, Raibert and Craig 1981): a selection of task axes (base
-frame) is force-controlled, the others follow the impedance law. On a force axis ``i`` the
+frame, or the tool's) is force-controlled, the others follow the impedance law. On a force axis the
 commanded wrench is ``F_d + k_p e_F + k_i int e_F + B de`` with the force error ``e_F = F_d +
 F_ext`` (``F_ext``, the measured wrench on the end effector, is the environment's reaction: at the
 set point ``F_ext = -F_d``), the integral clamped to ``+-force_integral_limit`` (anti-windup) and
 the damping ``B`` of that axis kept, so the arm does not bounce as it makes contact. The force is
 measured one period late (the previous step's contact wrench), as a wrist sensor read by the
-controller would be.
+controller would be. With ``motion_law="full"`` the motion axes get the "full" law's task inertia
+(Khatib's operational-space form): ``Lambda (Omega a_d - Jdot dq)``, ``Omega`` the motion axes.
 
 ``"admittance"``: an outer loop moves a compliant reference ``x_c = x_d + dx`` (the rotation
 ``exp(dx_rot) R_d``) by the virtual dynamics ``M_d ddx + B ddx_dot + K dx = F_ext + F_d`` under the
 measured wrench (jaximp's signs: ``F_ext`` acts on the arm, so at the set point ``F_ext = -F_d``),
-integrated once per period; an inner loop, operational-space position control with
-``inner_stiffness`` and ``inner_damping`` per unit of task inertia, makes the arm follow ``x_c``.
-Stiff and accurate in free space (the inner loop's gains, not ``K``, set the tracking), it is the
-form position-controlled industrial arms run.
+integrated once per period; an inner loop makes the arm follow ``x_c``. On a torque-driven arm
+that is operational-space position control with ``inner_stiffness`` and ``inner_damping`` per
+unit of task inertia; on an arm that keeps its position servos (``load_arm(...,
+actuators="keep")``) it is the servos themselves, commanded to a joint target ``q_c`` that
+closed-loop differential inverse kinematics (damped least squares, gain ``ik_gain``) moves along
+``x_c``. Stiff and accurate in free space (the inner loop, not ``K``, sets the tracking), it is
+the form position-controlled industrial arms run.
 
 Here ``e = [p_d - p; log(R_d R^T)]`` and ``de = [v_d - v; w_d - w]`` (base axes).
 """
@@ -37,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaximp import actuator as act
 from jaximp import kinematics, linalg, pytree, rotation
 from jaximp.staging import spd_factor, spd_solve, staged, stager
 from jaximp.errors import JaximpError
@@ -44,6 +49,7 @@ from jaximp.observation import Needs
 
 LAWS = ("jt", "full", "hybrid", "admittance")
 COMPENSATIONS = ("bias", "gravity")
+FRAMES = ("base", "tool")
 
 
 def _is_concrete(x) -> bool:
@@ -175,8 +181,12 @@ class LawConfig:
         damping such as Menagerie's UR5e's 200 N m s/rad otherwise swamps the commanded damping).
       friction_speed: joint speed (rad/s or m/s) over which the friction-loss compensation
         reaches its full value.
-      force_axes: for ``law="hybrid"``, which of the 6 task axes ``[x, y, z, rx, ry, rz]`` (base
-        frame) are force-controlled (default: z, pressing on a table).
+      force_axes: for ``law="hybrid"``, which of the 6 task axes ``[x, y, z, rx, ry, rz]`` are
+        force-controlled (default: z, pressing on a table).
+      force_frame: the frame of those axes: ``"base"`` or ``"tool"`` (the end-effector site's,
+        turning with it: pressing along the tool's own axis).
+      motion_law: for ``law="hybrid"``, the impedance law on the motion axes: ``"jt"`` or
+        ``"full"`` (with the task inertia, Khatib's operational-space form).
       force_kp: proportional gain on the force error (dimensionless, N per N).
       force_ki: integral gain on the force error (1/s).
       force_integral_limit: bound on the force-error integral's contribution (N, N m): the
@@ -185,6 +195,9 @@ class LawConfig:
         reference: translational (kg) and rotational (kg m^2).
       inner_stiffness, inner_damping: the admittance law's inner position loop, per unit of task
         inertia (1/s^2 and 1/s; the defaults give a critically damped 8 Hz loop).
+      ik_gain: the admittance law's differential-IK gain on an arm driven by its own position
+        servos (1/s): how fast the joint target corrects the pose error it measures (the servos'
+        lag and gravity sag).
 
     Example:
       >>> LawConfig(law="full", singular_threshold=0.02, null_stiffness=5.0).law
@@ -200,12 +213,15 @@ class LawConfig:
     compensate_friction: bool = False
     friction_speed: float = 0.01
     force_axes: tuple[bool, ...] = (False, False, True, False, False, False)
+    force_frame: str = "base"
+    motion_law: str = "jt"
     force_kp: float = 0.5
     force_ki: float = 20.0
     force_integral_limit: float = 50.0
     admittance_mass: tuple[float, float] = (10.0, 1.0)
     inner_stiffness: float = 2500.0
     inner_damping: float = 100.0
+    ik_gain: float = 20.0
 
     def __post_init__(self):
         if self.law not in LAWS:
@@ -218,7 +234,11 @@ class LawConfig:
         for name in ("null_stiffness", "null_damping", "force_kp", "force_ki", "force_integral_limit"):
             if not getattr(self, name) >= 0:
                 raise JaximpError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        for name in ("inner_stiffness", "inner_damping"):
+        if self.force_frame not in FRAMES:
+            raise JaximpError(f"unknown force_frame {self.force_frame!r}; choose one of {FRAMES}")
+        if self.motion_law not in ("jt", "full"):
+            raise JaximpError(f"unknown motion_law {self.motion_law!r}; choose 'jt' or 'full'")
+        for name in ("inner_stiffness", "inner_damping", "ik_gain"):
             if not getattr(self, name) > 0:
                 raise JaximpError(f"{name} must be positive, got {getattr(self, name)!r}")
         mass = tuple(self.admittance_mass)
@@ -262,11 +282,28 @@ def smallest_singular_value_sq(J, stage=None):
     return linalg.smallest_eigenvalue(linalg.gram(J), stage=stage)
 
 
-def needs(config: LawConfig, nv: int):
-    """Which optional quantities (:class:`jaximp.observation.Needs`) the law reads."""
-    task_inertia = config.law in ("full", "admittance")
+def needs(config: LawConfig, nv: int, servo_driven: bool = False):
+    """Which optional quantities (:class:`jaximp.observation.Needs`) the law reads (on an arm
+    driven by its own servos, ``servo_driven``, the admittance law reads only the pose and J)."""
+    if servo_driven:
+        return Needs()
+    task_inertia = config.law in ("full", "admittance") or (config.law == "hybrid" and config.motion_law == "full")
     return Needs(minv_jt=task_inertia or nv > 6 or config.compensate_friction, jdot_dq=task_inertia,
                  gravity=config.compensation == "gravity")
+
+
+def check_arm(config: LawConfig, arm) -> None:
+    """Refuse a law the arm cannot run: on an arm that keeps its position servos only the
+    admittance law, which commands joint positions, applies."""
+    if not arm.servo_driven:
+        return
+    if config.law != "admittance":
+        raise JaximpError(f"{arm.name} keeps the file's position servos (load_arm(..., actuators='keep')), which take "
+                          f"joint positions, and law={config.law!r} commands joint torques: use law='admittance', or "
+                          "load the arm with actuators='replace' (the default)")
+    if config.compensate_friction:
+        raise JaximpError(f"{arm.name} is driven by its own servos: jaximp commands no torque that could cancel the "
+                          "joints' friction; drop compensate_friction")
 
 
 def joint_friction(damping, frictionloss, dq, speed, dq_step=0.0):
@@ -279,35 +316,86 @@ def joint_friction(damping, frictionloss, dq, speed, dq_step=0.0):
     return damping * (dq + dq_step) + frictionloss * jnp.tanh(dq / speed)
 
 
-def initial_state(config: LawConfig, dtype):
-    """The law's own state at the start of a run (zeros): the admittance law's compliant offset
-    and its rate ``(12,)``, the hybrid law's force-error integral ``(6,)`` (unused by the others)."""
-    return jnp.zeros(12 if config.law == "admittance" else 6, dtype)
+def initial_state(config: LawConfig, q0):
+    """The law's own state at the start of a run at ``q0 (nv,)``: the admittance law's compliant
+    offset and its rate, then its joint target (``(12 + nv,)``: zeros, then ``q0``); the hybrid
+    law's force-error integral ``(6,)`` (zeros; unused by the other laws)."""
+    if config.law == "admittance":
+        return jnp.concatenate([jnp.zeros(12, q0.dtype), q0])
+    return jnp.zeros(6, q0.dtype)
 
 
 def _admittance_acceleration(config: LawConfig, gains: Gains, state, force):
-    """``ddx (6,)`` of the compliant offset ``state = (dx, ddx_dot)`` under the measured wrench."""
-    dx, dv = state[:6], state[6:]
+    """``ddx (6,)`` of the compliant offset ``state = (dx, ddx_dot, ...)`` under the measured wrench."""
+    dx, dv = state[:6], state[6:12]
     m = jnp.repeat(jnp.asarray(config.admittance_mass, state.dtype), 3)
     return (force + gains.F_d - _times(gains.K, dx) - _times(gains.B, dv)) / m
 
 
-def advance_state(config: LawConfig, gains: Gains, state, force, dt):
-    """The law's state one control period on, given the measured external wrench ``force (6,)``
-    and the period ``dt`` (s): the hybrid law integrates its force error on the force axes,
-    clamped so the integral term stays within ``force_integral_limit`` (anti-windup)."""
+def _compliant_error(ref, state, obs):
+    """The pose error ``(6,)`` to the admittance law's compliant reference ``x_d + dx``, and that
+    reference's twist ``(6,)``."""
+    p_d, R_d, v_d, _ = ref
+    dx, dv = state[:6], state[6:12]
+    return kinematics.pose_error(p_d + dx[:3], rotation.exp(dx[3:]) @ R_d, obs.position, obs.rotation), v_d + dv
+
+
+def _tool_frame(config: LawConfig, obs):
+    """``(6, 6)`` from the force axes' frame to the base frame (identity for ``"base"``)."""
+    if config.force_frame == "base":
+        return None
+    zero = jnp.zeros((3, 3), obs.rotation.dtype)
+    return jnp.block([[obs.rotation, zero], [zero, obs.rotation]])
+
+
+def _to_axes(frame, v):
+    return v if frame is None else frame.T @ v
+
+
+def _from_axes(frame, v):
+    return v if frame is None else frame @ v
+
+
+def _select(config: LawConfig, frame, v):
+    """The part of the base-frame vector ``v (6,)`` along the force axes."""
+    S = jnp.asarray(config.force_axes, v.dtype)
+    return _from_axes(frame, S * _to_axes(frame, v))
+
+
+def advance_state(config: LawConfig, gains: Gains, state, obs, ref, force, dt, servo=None, token=None):
+    """The law's state one control period on, given the observation, the reference sample, the
+    measured external wrench ``force (6,)`` and the period ``dt`` (s).
+
+    The hybrid law integrates its force error on the force axes (in their frame), clamped so the
+    integral term stays within ``force_integral_limit`` (anti-windup). The admittance law moves
+    its compliant offset; on an arm driven by its own servos (``servo``, the arrays of
+    :func:`jaximp.model_files.servo_table`) it also moves the servos' joint target by
+    differential IK, kept within their control range.
+    """
     if config.law == "admittance":
         # Semi-implicit Euler: the rate first, then the offset with the new rate.
-        dv = state[6:] + dt * _admittance_acceleration(config, gains, state, force)
-        return jnp.concatenate([state[:6] + dt * dv, dv])
+        dv = state[6:12] + dt * _admittance_acceleration(config, gains, state, force)
+        offset = jnp.concatenate([state[:6] + dt * dv, dv])
+        q_c = state[12:]
+        if servo is not None:
+            e_c, v_c = _compliant_error(ref, offset, obs)
+            J = obs.jacobian
+            stage = stager(token)
+            # Damped least squares, J^T (J J^T + lambda^2 I)^-1 u, damped near singularities.
+            A = stage(_task_inertia_inverse, J, J.T, dls_damping(smallest_singular_value_sq(J, stage), config))
+            y, = spd_solve(token, spd_factor(token, A), A, [linalg.unstack(v_c + config.ik_gain * e_c)])
+            lo, hi = (jnp.asarray(servo["ctrlrange"][:, i], q_c.dtype) for i in (0, 1))
+            q_c = jnp.clip(q_c + dt * linalg.rmatvec(J, jnp.stack(y)), lo, hi)
+        return jnp.concatenate([offset, q_c])
     if config.law != "hybrid":
         return state
     S = jnp.asarray(config.force_axes, state.dtype)
     limit = config.force_integral_limit / max(config.force_ki, 1e-12)
-    return jnp.clip(state + dt * S * (gains.F_d + force), -limit, limit)
+    error = _to_axes(_tool_frame(config, obs), gains.F_d + force)
+    return jnp.clip(state + dt * S * error, -limit, limit)
 
 
-def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None, state=None, force=None):
+def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None, state=None, force=None, servo=None):
     """Joint torques ``(nv,)`` of the chosen law.
 
     Args:
@@ -318,25 +406,32 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
         unstaged, XLA fuses each factor entry into every consumer and recomputes it there).
       friction: ``(damping (nv,), frictionloss (nv,), step)`` of the model and the physics step
         (s), for ``config.compensate_friction``.
-      state, force: for ``law="hybrid"``: its force-error integral ``(6,)`` (from
-        :func:`advance_state`) and the measured external wrench ``(6,)``.
+      state, force: for the hybrid and admittance laws: their state (from :func:`advance_state`)
+        and the measured external wrench ``(6,)``.
+      servo: the arm's own position servos (:func:`jaximp.model_files.servo_table`) when it keeps
+        them; the admittance law's torque is then theirs, at its joint target.
     """
+    if servo is not None:
+        return act.servo_torque(servo, state[12:], obs.qpos, obs.qvel)
     stage = stager(token)
     p_d, R_d, v_d, a_d = ref
     e = kinematics.pose_error(p_d, R_d, obs.position, obs.rotation)
     de = v_d - obs.twist
     F = impedance_wrench(gains, e, de)
     if config.law == "hybrid":
-        F = _hybrid_wrench(gains, config, de, F, state, force)
+        frame = _tool_frame(config, obs)
+        F = F + _select(config, frame, gains.F_d + config.force_kp * (gains.F_d + force) + _times(gains.B, de) - F) \
+            + _from_axes(frame, config.force_ki * state)
+        # Khatib's form: the task inertia accelerates the motion axes only.
+        a_d = a_d - _select(config, frame, a_d)
     J = obs.jacobian
     if config.law == "admittance":
         # The inner loop: follow the compliant reference as a stiff, inertia-weighted spring.
-        dx, dv = state[:6], state[6:]
-        e_c = kinematics.pose_error(p_d + dx[:3], rotation.exp(dx[3:]) @ R_d, obs.position, obs.rotation)
+        e_c, v_c = _compliant_error(ref, state, obs)
         a_d = a_d + _admittance_acceleration(config, gains, state, force) + config.inner_stiffness * e_c \
-            + config.inner_damping * (v_d + dv - obs.twist)
+            + config.inner_damping * (v_c - obs.twist)
         F = jnp.zeros_like(F)
-    if config.law in ("full", "admittance"):
+    if needs(config, J.shape[1]).jdot_dq:
         # Unrolled Cholesky of the SPD J M^-1 J^T + lambda^2 I: no LAPACK call in the step.
         lam_sq = dls_damping(smallest_singular_value_sq(J, stage), config)
         A = stage(_task_inertia_inverse, J, obs.minv_jt, lam_sq)
@@ -349,14 +444,6 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
         # Over one step the law expects qacc = M^-1 J^T F (the null-space torque aside).
         tau = tau + joint_friction(damping, frictionloss, obs.qvel, config.friction_speed, step * linalg.matvec(obs.minv_jt, F))
     return tau
-
-
-def _hybrid_wrench(gains: Gains, config: LawConfig, de, F_impedance, integral, force):
-    """The hybrid law's wrench ``(6,)``: impedance on the motion axes, PI force control plus the
-    axis' damping on the force axes."""
-    S = jnp.asarray(config.force_axes, de.dtype)
-    F_force = gains.F_d + config.force_kp * (gains.F_d + force) + config.force_ki * integral + _times(gains.B, de)
-    return S * F_force + (1.0 - S) * F_impedance
 
 
 def _task_inertia_inverse(J, minv_jt, shift):

@@ -37,7 +37,9 @@ def summary(arm: Arm) -> str:
         lines.append(f"{name:<{width}}{'hinge' if hinge else 'slide':<7}{lo:>9.1f}{hi:>9.1f}{limit:>14}"
                      f"{m.dof_armature[i]:>10.4g}{m.dof_damping[i]:>9.4g}{m.dof_frictionloss[i]:>10.4g}")
     if arm.servos:
-        lines += ["", "servos replaced by torque motors (actuators='replace'; Arm.servos):"]
+        title = ("servos kept, evaluated by jaximp; only law='admittance' drives them (actuators='keep'; Arm.servos):"
+                 if arm.servo_driven else "servos replaced by torque motors (actuators='replace'; Arm.servos):")
+        lines += ["", title]
         for sv in arm.servos:
             forces = "none" if sv.forcerange is None else f"{sv.forcerange[0]:g}..{sv.forcerange[1]:g}"
             lines.append(f"  {sv.name} on {sv.joint}: {sv.kind}, kp {sv.kp:g}, kv {sv.kv:g}, forcerange {forces}")

@@ -24,7 +24,8 @@ _MESH_SUFFIXES = (".stl", ".obj", ".msh")  # what MuJoCo reads
 
 @dataclasses.dataclass(frozen=True)
 class Servo:
-    """An actuator of the file that jaximp replaced by a torque motor, as the file had it.
+    """An actuator of the file that jaximp replaced by a torque motor, as the file had it (with
+    ``actuators="keep"`` jaximp then evaluates it, :func:`jaximp.actuator.servo_torque`).
 
     Attributes:
       name: actuator name. joint: the joint it drove. kind: ``"position"`` (affine bias, as
@@ -251,11 +252,13 @@ def replace_servos(spec: mujoco.MjSpec, model: mujoco.MjModel, mode: str, torque
     ``<general>`` with a bias) by a torque motor on the same joint; returns the servos as the
     file had them. The motor's limit is the servo's ``forcerange`` times its gear, else the
     joint's ``actuatorfrcrange``, else ``torque_limits``, else none (with a warning).
-    ``mode``: ``"replace"``; ``"keep"`` leaves them; ``"error"`` refuses them."""
+    ``mode``: ``"replace"``; ``"keep"`` also replaces them, but only plain position servos on
+    every joint, which the admittance law then drives through jaximp's own copy of them;
+    ``"error"`` refuses them."""
     if mode not in ACTUATOR_MODES:
         raise ArmError(f"actuators={mode!r}: choose one of {ACTUATOR_MODES}")
     servos = [a for a in np.flatnonzero(~is_torque_motor(model))]
-    if not servos or mode == "keep":
+    if not servos:
         return ()
     names = [_name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, a, "actuator") for a in servos]
     if mode == "error":
@@ -265,6 +268,8 @@ def replace_servos(spec: mujoco.MjSpec, model: mujoco.MjModel, mode: str, torque
     if not_joint:
         raise ArmError(f"{path}: actuators {not_joint} drive tendons or sites of the arm, not its joints; "
                        "jaximp needs one actuator per joint")
+    if mode == "keep":
+        _check_drivable(model, servos, names, path)
     targets = [_spec_item(spec.actuators, spec.actuator, model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in servos]
     kept = []
     for a, target in zip(servos, targets):
@@ -285,6 +290,35 @@ def replace_servos(spec: mujoco.MjSpec, model: mujoco.MjModel, mode: str, torque
             limit = min(abs(servo.forcerange[0]), abs(servo.forcerange[1])) * abs(servo.gear)
         add_motor(spec, spec.joint(servo.joint), limit)
     return tuple(kept)
+
+
+def _check_drivable(model: mujoco.MjModel, servos: list[int], names: list[str], path: Path) -> None:
+    """``actuators="keep"``: jaximp evaluates the servos itself (:func:`jaximp.actuator.servo_torque`),
+    which covers MuJoCo's stateless position servos on every joint."""
+    if len(servos) != model.nu:
+        raise ArmError(f"{path}: actuators='keep' needs a position servo on every joint, but "
+                       f"{model.nu - len(servos)} actuators are torque motors; load with actuators='replace'")
+    bad = [n for a, n in zip(servos, names)
+           if _servo_kind(model, a) != "position" or model.actuator_dyntype[a] != mujoco.mjtDyn.mjDYN_NONE
+           or model.actuator_gaintype[a] != mujoco.mjtGain.mjGAIN_FIXED]
+    if bad:
+        raise ArmError(f"{path}: actuators {bad} are not plain position servos (fixed gain, affine bias, no "
+                       "activation dynamics), which is what actuators='keep' drives; load with actuators='replace'")
+
+
+def servo_table(servos: tuple[Servo, ...], joint_names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The servos' parameters as ``(nv,)`` arrays in dof order (``"gain"``, ``"bias"`` ``(nv, 3)``,
+    ``"ctrlrange"`` and ``"forcerange"`` ``(nv, 2)``, infinite where unlimited, ``"gear"``)."""
+    by_joint = {s.joint: s for s in servos}
+    rows = [by_joint[j] for j in joint_names]
+    unlimited = (-np.inf, np.inf)
+    return dict(
+        gain=np.array([s.gainprm[0] for s in rows]),
+        bias=np.array([s.biasprm for s in rows]),
+        ctrlrange=np.array([s.ctrlrange or unlimited for s in rows]),
+        forcerange=np.array([s.forcerange or unlimited for s in rows]),
+        gear=np.array([s.gear for s in rows]),
+    )
 
 
 def add_motor(spec: mujoco.MjSpec, joint, limit: float) -> None:

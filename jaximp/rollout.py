@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import actuator as act
-from jaximp import control, kinematics, scene
+from jaximp import control, kinematics, model_files, scene
 from jaximp.errors import JaximpError
 from jaximp.observation import Needs, condition_number
 from jaximp.result import Result
@@ -85,7 +85,7 @@ def initial_carry(engine, config: SimConfig, q0, dq0) -> Carry:
         buffer=jnp.zeros((config.actuator.delay, nv), q0.dtype),
         sensor=act.initial_sensor(config.actuator, q0, dq0),
         motor=jnp.zeros(nv, q0.dtype),
-        law=control.initial_state(config.law, q0.dtype),
+        law=control.initial_state(config.law, q0),
         force=jnp.zeros(6, q0.dtype),
         alive=jnp.array(True),
         diverged_step=jnp.array(-1, jnp.int32),
@@ -96,7 +96,9 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     """One control period. ``inputs = (k, (p_d, R_d, v_d, a_d), f_ext (6,))``; returns
     ``(carry, sample)`` with the sample of signals at the start of the period."""
     k, ref, f_ext = inputs
-    needs = control.needs(config.law, engine.arm.nv)
+    arm = engine.arm
+    servo = model_files.servo_table(arm.servos, arm.joint_names) if arm.servo_driven else None
+    needs = control.needs(config.law, arm.nv, arm.servo_driven)
     # The step index is the same for every setting of a vmapped sweep: a token for the engine.
     token = k >= 0
     actuator = config.actuator
@@ -108,11 +110,11 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
         seen, _ = engine.observe(engine.with_state(carry.state, q_meas, dq_meas), needs, token)
     else:
         seen = obs
-    model = engine.arm.mj_model
-    law_state = control.advance_state(config.law, gains, carry.law, carry.force, period)
+    model = arm.mj_model
+    law_state = control.advance_state(config.law, gains, carry.law, seen, ref, carry.force, period, servo, token)
     tau_cmd = control.torque(seen, ref, gains, config.law, rest, token, (model.dof_damping, model.dof_frictionloss, engine.dt),
-                             law_state, carry.force)
-    limit = jnp.asarray(engine.arm.torque_limit, obs.qpos.dtype)
+                             law_state, carry.force, servo)
+    limit = jnp.asarray(arm.torque_limit, obs.qpos.dtype)
     tau, buffer = act.apply(actuator, carry.buffer, tau_cmd, limit)
     tau = act.motor(actuator, carry.motor, tau, period)
 
@@ -178,6 +180,7 @@ def rollout(
       a :class:`jaximp.result.Result`.
     """
     time, position, rotation, velocity, acceleration = reference
+    control.check_arm(config.law, engine.arm)
     carry = initial_carry(engine, config, q0, dq0)
     rest = jnp.asarray(engine.arm.home, q0.dtype)
     key = jax.random.PRNGKey(config.actuator.seed)

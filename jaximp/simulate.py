@@ -186,7 +186,9 @@ def simulate(
         raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
-    if not config.law.compensate_friction and not _traced(gains.B) and not _traced(q0):
+    control.check_arm(config.law, arm)
+    # A servo-driven arm's joint damping is part of its servos, which the admittance law drives.
+    if not (config.law.compensate_friction or arm.servo_driven or _traced(gains.B) or _traced(q0)):
         _warn_joint_damping(arm, gains, np.asarray(q0))
     traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
     if traced and not _compile.inside() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):

@@ -274,17 +274,26 @@ def test_substeps_must_be_a_positive_integer(arm):
 def test_hybrid_law_holds_the_force_on_a_surface_that_is_not_where_the_path_says(arm):
     """The wall scene with the table 1 cm lower than the reference expects: impedance presses
     with F_d plus K times the 1 cm (10 % off at K = 100 N/m), the hybrid law's force integral
-    removes that; F_z over the last 0.5 s within 5 % of the 10 N asked for."""
+    removes that; F_z over the last 0.5 s within 5 % of the 10 N asked for. The same with the
+    force axis in the tool's frame (its y axis points into the table) and Khatib's form on the
+    motion axes, which also tracks the path along the table more closely."""
     sc = scenario.wall(arm, duration=1.0, settle=1.5)
     lower = dataclasses.replace(sc.wall, point=(sc.wall.point[0], sc.wall.point[1], sc.wall.point[2] - 0.01))
     q0 = start_pose(arm, sc)
-    force = {}
-    for law in ("jt", "hybrid"):
-        r = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=lower, law=law)
+    configs = {"jt": None, "hybrid": None,
+               "tool": jaximp.LawConfig(law="hybrid", force_axes=(False, True) + (False,) * 4, force_frame="tool",
+                                       motion_law="full")}
+    force, along = {}, {}
+    for name, config in configs.items():
+        r = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=lower, law=name if name == "jt" else "hybrid",
+                            law_config=config)
         assert not bool(r.diverged)
-        force[law] = np.asarray(r.F_ext)[-500:, 2]
+        force[name] = np.asarray(r.F_ext)[-500:, 2]
+        along[name] = np.sqrt(np.mean((np.asarray(r.x) - np.asarray(r.x_d))[:, :2] ** 2))
     np.testing.assert_allclose(force["hybrid"], 10.0, rtol=0.05)
+    np.testing.assert_allclose(force["tool"], 10.0, rtol=0.05)
     assert abs(force["jt"].mean() - 10.0) > 0.5, force["jt"].mean()
+    assert along["tool"] < along["hybrid"] / 2, along
 
 
 def test_admittance_law_presses_with_F_d_and_tracks_free_space_stiffly(arm):

@@ -140,6 +140,9 @@ def test_gains_bad_input(kwargs, message):
         (dict(force_axes=(True, False)), "force_axes must be 6 booleans"),
         (dict(force_axes=(1, 0, 0, 0, 0, 0)), "force_axes must be 6 booleans"),
         (dict(force_ki=-1.0), "force_ki must be non-negative"),
+        (dict(force_frame="world"), "unknown force_frame 'world'; choose one of \\('base', 'tool'\\)"),
+        (dict(motion_law="osc"), "unknown motion_law 'osc'; choose 'jt' or 'full'"),
+        (dict(ik_gain=0.0), "ik_gain must be positive"),
     ],
 )
 def test_law_config_bad_input(kwargs, message):

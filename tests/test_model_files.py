@@ -52,15 +52,69 @@ def test_position_servos_become_torque_motors(ur):
     assert "servos replaced by torque motors" in text and "shoulder_pan on shoulder_pan_joint: position, kp 3500" in text
 
 
-def test_servos_kept_or_refused(ur):
-    kept = jaximp.load_arm(DATA / "ur_like.xml", ee_body="wrist_3_link", actuators="keep")
-    assert kept.servo_driven and not kept.servos
+@pytest.fixture(scope="module")
+def kept():
+    return jaximp.load_arm(DATA / "ur_like.xml", ee_body="wrist_3_link", actuators="keep")
+
+
+def test_servos_kept_or_refused(ur, kept):
+    assert kept.servo_driven and [s.name for s in kept.servos] == [s.name for s in ur.servos]
     np.testing.assert_allclose(kept.torque_limit, ur.torque_limit)
+    assert "servos kept, evaluated by jaximp; only law='admittance' drives them" in summary(kept)
     ref = jaximp.hold(np.zeros(6), 10, 1e-3)
-    with pytest.raises(JaximpError, match="keeps the file's servos.*actuators='replace'"):
+    with pytest.raises(JaximpError, match="keeps the file's position servos.*law='jt' commands joint torques.*law='admittance'"):
         jaximp.simulate(kept, ref, jaximp.Gains(K=[100.0] * 6, B=[10.0] * 6), q0=kept.home)
+    with pytest.raises(JaximpError, match="driven by its own servos.*drop compensate_friction"):
+        jaximp.simulate(kept, ref, jaximp.Gains(K=[100.0] * 6, B=[10.0] * 6), q0=kept.home, law="admittance",
+                        law_config=jaximp.LawConfig(law="admittance", compensate_friction=True))
     with pytest.raises(JaximpError, match="not direct joint torque motors"):
         jaximp.load_arm(DATA / "ur_like.xml", ee_body="wrist_3_link", actuators="error")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (('<position class="small" name="wrist_3" joint="wrist_3_joint"/>',
+      '<velocity name="wrist_3" joint="wrist_3_joint" kv="10"/>'), "actuators \\['wrist_3'\\] are not plain position servos"),
+    (('<position class="small" name="wrist_3" joint="wrist_3_joint"/>', '<motor name="wrist_3" joint="wrist_3_joint"/>'),
+     "needs a position servo on every joint, but 1 actuators are torque motors"),
+])
+def test_keep_refuses_servos_it_cannot_drive(tmp_path, edit, message):
+    path = tmp_path / "ur_edited.xml"
+    path.write_text((DATA / "ur_like.xml").read_text().replace(*edit))
+    with pytest.raises(JaximpError, match=message):
+        jaximp.load_arm(path, ee_body="wrist_3_link", actuators="keep")
+
+
+def test_servo_torque_is_mujocos_actuator_force(kept):
+    """jaximp's copy of the kept servos against C MuJoCo's own actuators on the file as shipped,
+    with targets inside and outside the control range and forces beyond the force range."""
+    original = mujoco.MjModel.from_xml_path(str(DATA / "ur_like.xml"))
+    data = mujoco.MjData(original)
+    table = jaximp.model_files.servo_table(kept.servos, kept.joint_names)
+    rng = np.random.default_rng(0)
+    for ctrl_spread in (0.01, 0.1, 5.0):
+        data.qpos[:] = kept.home + rng.normal(scale=0.2, size=6)
+        data.qvel[:] = rng.normal(scale=0.5, size=6)
+        data.ctrl[:] = data.qpos + rng.normal(scale=ctrl_spread, size=6)
+        mujoco.mj_forward(original, data)
+        tau = jaximp.actuator.servo_torque(table, jax.numpy.asarray(data.ctrl), jax.numpy.asarray(data.qpos),
+                                           jax.numpy.asarray(data.qvel))
+        np.testing.assert_allclose(tau, data.qfrc_actuator, rtol=1e-5, atol=1e-3)
+
+
+def test_admittance_drives_the_kept_servos(kept):
+    """An arm that keeps its position servos, driven by the admittance law through differential
+    IK: millimetre tracking of the default move in 1 s (the servos lag a moving target), and the
+    servos' gravity sag corrected at its end."""
+    sc = jaximp.scenario.default(kept, duration=1.0)
+    move = sc.reference
+    ref = jaximp.trajectory.concatenate(move, jaximp.hold((move.position[-1], move.rotation[-1]), 0.5, 1e-3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SimulationWarning)  # the servos' damping is theirs: no warning
+        r = jaximp.simulate(kept, ref, sc.gains, q0=sc.q0, law="admittance")
+    assert not bool(r.diverged)
+    assert float(jaximp.metrics.rms_position_error(r)) < 2.5e-3
+    error = np.linalg.norm(np.asarray(r.x)[-1, :3] - np.asarray(r.x_d)[-1, :3])
+    assert error < 1e-4, error
 
 
 def test_gripper_is_welded_with_its_mass(hand):

@@ -47,21 +47,41 @@ def fd_check(loss, K, B, rel=1e-4):
     assert abs(float(fd) - ad) <= rel * abs(ad), (float(fd), ad)
 
 
-@pytest.mark.parametrize("case", ["jt", "full", "wall", "hybrid", "admittance"])
+@pytest.mark.parametrize("case", ["jt", "full", "wall", "hybrid", "hybrid_tool_full", "admittance"])
 def test_gradient_matches_finite_differences(planar, x64, case):
     ref = planar_reference(planar)
     wall = None
-    if case in ("wall", "hybrid", "admittance"):
+    if case != "jt" and case != "full":
         # A wall just beyond the start, across the direction of motion.
         x0 = ref.position[0]
         direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
         wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
-    law = case if case in ("full", "hybrid", "admittance") else "jt"
+    law = {"wall": "jt", "hybrid_tool_full": "hybrid"}.get(case, case)
+    # The hybrid law in the tool's frame, with Khatib's operational-space motion law.
+    config = jaximp.LawConfig(law=law, force_frame="tool", motion_law="full") if case == "hybrid_tool_full" else None
     smooth = jaximp.Actuator(saturation="smooth")
-    F_d = jnp.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0]) if case in ("hybrid", "admittance") else jnp.zeros(6)
+    F_d = jnp.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0]) if law in ("hybrid", "admittance") else jnp.zeros(6)
 
     def loss(K, B):
-        r = jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B, F_d=F_d), q0=Q0, law=law, scene=wall, actuator=smooth)
+        r = jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B, F_d=F_d), q0=Q0, law=law, scene=wall, actuator=smooth,
+                            law_config=config)
+        return metrics.rms_position_error(r) + 1e-3 * metrics.rms_torque(r)
+
+    fd_check(loss, jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5]))
+
+
+def test_gradient_through_kept_servos_matches_finite_differences(x64):
+    """The admittance law driving an arm's own position servos (differential IK, servo model)."""
+    arm = jaximp.load_arm(Path(__file__).parent / "data" / "ur_like.xml", ee_body="wrist_3_link", actuators="keep")
+    sc = jaximp.scenario.default(arm, duration=0.05)
+    F_d = jnp.array([1.0, 0.0, -2.0, 0.0, 0.0, 0.0])
+    # A push and a light virtual mass, so the gains move the arm well above the differences' rounding.
+    f_ext = np.tile([0.0, 30.0, 10.0, 0.0, 0.0, 0.0], (len(sc.reference), 1))
+    config = jaximp.LawConfig(law="admittance", admittance_mass=(1.0, 0.1))
+
+    def loss(K, B):
+        r = jaximp.simulate(arm, sc.reference, jaximp.Gains(K=K, B=B, F_d=F_d), q0=sc.q0, law="admittance", f_ext=f_ext,
+                            law_config=config)
         return metrics.rms_position_error(r) + 1e-3 * metrics.rms_torque(r)
 
     fd_check(loss, jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5]))

@@ -49,9 +49,6 @@ def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):
     """The engine for a run (cached per arm, step, scene, choice and precision)."""
     if engine not in ENGINES:
         raise JaximpError(f"unknown engine {engine!r}; choose one of {ENGINES}")
-    if arm.servo_driven:
-        raise JaximpError(f"{arm.name} keeps the file's servos (load_arm(..., actuators='keep')), and the impedance "
-                          "laws command joint torques: load it with actuators='replace' (the default)")
     return _make_engine(arm, dt, wall, engine, bool(jax.config.jax_enable_x64))
 
 
