@@ -91,12 +91,14 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
     lo, hi = _finite_range(arm)
     rng = np.random.default_rng(seed)
     starts = np.vstack([np.clip(q_init, lo, hi), rng.uniform(lo, hi, size=(restarts, arm.nv))])
-    q, err, ok = _search(arm, p_d, R_d, starts, lo, hi, tol, x64)
-    if not ok.any():
-        # Before calling a pose unreachable, a wider search: four times as many random starts.
-        more = rng.uniform(lo, hi, size=(4 * max(restarts, 16), arm.nv))
-        q2, err2, ok2 = _search(arm, p_d, R_d, more, lo, hi, tol, x64)
-        starts, q, err, ok = np.vstack([starts, more]), np.vstack([q, q2]), np.vstack([err, err2]), np.concatenate([ok, ok2])
+    # Numbers in, numbers out, also when called inside a user's jax.jit/grad (simulate without q0).
+    with jax.ensure_compile_time_eval():
+        q, err, ok = _search(arm, p_d, R_d, starts, lo, hi, tol, x64)
+        if not ok.any():
+            # Before calling a pose unreachable, a wider search: four times as many random starts.
+            more = rng.uniform(lo, hi, size=(4 * max(restarts, 16), arm.nv))
+            q2, err2, ok2 = _search(arm, p_d, R_d, more, lo, hi, tol, x64)
+            starts, q, err, ok = np.vstack([starts, more]), np.vstack([q, q2]), np.vstack([err, err2]), np.concatenate([ok, ok2])
     if not ok.any():
         worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
         best = int(np.argmin(worst))

@@ -177,3 +177,22 @@ def test_simulate_a_menagerie_style_arm_from_its_home(tmp_path, capsys):
     np.testing.assert_allclose(result.q[0], [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0], atol=1e-6)
     assert main(["info", str(arm), "--ee-body", "wrist_3_link", "--torque-limits", "1", "2", "3", "4", "5", "6"]) == 0
     assert "shoulder_pan_joint" in capsys.readouterr().out
+
+
+def test_simulate_force_laws_from_the_command_line(tmp_path, capsys):
+    """Admittance driving a file's own position servos, and the hybrid law in the tool frame with
+    Khatib's motion law on the wall, each from its flags."""
+    arm = Path(__file__).parent / "data" / "ur_like.xml"
+    out = tmp_path / "keep"
+    assert main(["simulate", "--arm", str(arm), "--ee-body", "wrist_3_link", "--actuators", "keep", "--law", "admittance",
+                 "--duration", "1", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert not metrics["diverged"] and metrics["rms_position_error"] < 2.5e-3
+    assert main(["simulate", "--arm", str(arm), "--ee-body", "wrist_3_link", "--actuators", "keep", "--duration", "0.1",
+                 "--out", str(tmp_path / "jt")]) == 2
+    assert "use law='admittance'" in capsys.readouterr().err
+    out = tmp_path / "hybrid"
+    assert main(["simulate", "--law", "hybrid", "--scene", "wall", "--force-frame", "tool", "--force-axes", "y",
+                 "--motion-law", "full", "--duration", "1", "--out", str(out)]) == 0
+    result = jaximp.load_result(out / "result.npz")
+    np.testing.assert_allclose(np.asarray(result.F_ext)[-200:, 2], 10.0, rtol=0.05)

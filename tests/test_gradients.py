@@ -111,6 +111,19 @@ def test_traced_reference_asks_for_dt_and_q0(planar):
         jax.make_jaxpr(lambda p: jaximp.simulate(planar, dataclasses.replace(ref, position=p), gains).q)(jnp.asarray(ref.position))
 
 
+def test_simulate_without_q0_inside_a_trace_solves_ik_on_the_constant_reference(planar):
+    """No q0 under jax.jit(jax.grad(...)): the start comes from inverse kinematics of the
+    reference's first pose, which is a constant there, so the gradient is the one with that q0."""
+    ref = planar_reference(planar, 0.01)
+    q0 = jaximp.solve_ik(planar, ref.position[0], ref.rotation[0])
+
+    def loss(K, q0=None):
+        return jnp.sum(jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=[5.0] * 6), q0=q0).q[-1])
+
+    K = jnp.full(6, 50.0)
+    np.testing.assert_allclose(jax.jit(jax.grad(loss))(K), jax.jit(jax.grad(lambda k: loss(k, q0)))(K), rtol=1e-6)
+
+
 def test_full_law_gradient_on_the_puma_with_damped_least_squares(x64):
     """The operational-space law's staged pieces (smallest singular value by inverse iteration,
     task-space Cholesky solve, M^-1 J^T) differentiate correctly: a threshold above every singular

@@ -12,7 +12,7 @@ NOTEBOOKS = sorted((Path(__file__).parent.parent / "experiments" / "notebooks").
 
 
 def test_notebooks_exist():
-    assert [p.stem for p in NOTEBOOKS] == ["01_quickstart", "02_sweep", "03_tune", "04_own_arm"]
+    assert [p.stem for p in NOTEBOOKS] == ["01_quickstart", "02_sweep", "03_tune", "04_own_arm", "05_force_control"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
