@@ -82,14 +82,21 @@ def test_contact_that_starts_and_breaks_mid_run_matches_c_mujoco(arm, x64):
     assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, err
 
 
-def test_chain_contact_matches_the_mjx_engine(arm):
-    """Same wall run on both engines (f32): MJX's warm-started single Newton iteration is the
-    only difference, small against the force and the motion."""
+@pytest.mark.parametrize("law", ["jt", "hybrid", "admittance"])
+def test_chain_contact_matches_the_mjx_engine(arm, law):
+    """Same wall run on both engines (f32), for an impedance law and the two force laws: MJX's
+    warm-started single Newton iteration is the only difference, small against the force and the
+    motion. This fast move chatters on the table for a while (whatever the law); the force laws
+    feed the measured force back, so there the step-by-step force differs in phase, and the
+    engines are compared on the motion and the impulse."""
     sc = scenario.wall(arm, duration=0.3, settle=0.1)
     q0 = start_pose(arm, sc)
-    runs = [jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=sc.wall, engine=e).numpy() for e in ("chain", "mjx")]
-    np.testing.assert_allclose(runs[0].F_ext, runs[1].F_ext, atol=0.1)
-    np.testing.assert_allclose(runs[0].x, runs[1].x, atol=1e-5)
+    runs = [jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=sc.wall, engine=e, law=law).numpy()
+            for e in ("chain", "mjx")]
+    if law == "jt":
+        np.testing.assert_allclose(runs[0].F_ext, runs[1].F_ext, atol=0.1)
+    np.testing.assert_allclose(runs[0].F_ext[:, 2].sum(), runs[1].F_ext[:, 2].sum(), rtol=1e-3)
+    np.testing.assert_allclose(runs[0].x, runs[1].x, atol=1e-5 if law == "jt" else 1e-4)
     assert np.max(runs[0].F_ext[:, 2]) > 5
 
 
@@ -310,3 +317,19 @@ def test_admittance_law_presses_with_F_d_and_tracks_free_space_stiffly(arm):
     errors = {law: float(metrics.rms_position_error(jaximp.simulate(arm, free.reference, free.gains, law=law)))
               for law in ("jt", "admittance")}
     assert errors["admittance"] < 1e-4 < errors["jt"], errors
+
+
+@pytest.mark.parametrize("law", ["hybrid", "admittance"])
+def test_force_laws_sweep_over_their_set_points(arm, law):
+    """A batch of force set points through sweep: each row is the run simulate gives alone, and
+    pressing harder gives a larger normal force."""
+    sc = scenario.wall(arm, duration=0.2, settle=0.3)
+    q0 = start_pose(arm, sc)
+    F_d = np.zeros((3, 6))
+    F_d[:, 2] = [-5.0, -10.0, -15.0]
+    gains = jaximp.Gains(K=np.tile(sc.gains.K, (3, 1)), B=np.tile(sc.gains.B, (3, 1)), F_d=F_d)
+    res = jaximp.sweep(arm, sc.reference, gains, q0=q0, scene=sc.wall, law=law, keep="trajectories", stride=1)
+    forces = np.asarray(res.trajectories.F_ext)[:, -100:, 2].mean(axis=1)
+    assert forces[0] < forces[1] < forces[2], forces
+    alone = jaximp.simulate(arm, sc.reference, jaximp.Gains(K=sc.gains.K, B=sc.gains.B, F_d=F_d[2]), q0=q0, scene=sc.wall, law=law)
+    np.testing.assert_allclose(np.asarray(res.trajectories.F_ext)[2], np.asarray(alone.F_ext), atol=0.05)
