@@ -44,7 +44,8 @@ def main():
     t = time.perf_counter()
     optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(2.0, steps, 0.02)))
     box = param.Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.01, 1e3))
-    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True)
+    # One start, as the README's table was measured (tune's default runs 8).
+    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True, starts=1)
     tune_time = time.perf_counter() - t
     rms_before = float(metrics.rms_position_error(tuned.before))
     rms_after = float(metrics.rms_position_error(tuned.after))

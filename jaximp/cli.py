@@ -192,7 +192,9 @@ def _tune(args) -> int:
     sc = scenario.default(duration=args.duration, dt=args.dt)
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     objective = Objective(position=1.0, orientation=args.orientation_weight, torque_limit=10.0)
-    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.02)))
+    optimizer = None  # tune's default
+    if args.lr is not None:
+        optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
     print(f"jaximp tune: {sc.arm.name}, law {args.law}, {len(sc.reference)} steps per rollout, {args.steps} updates")
     box = param.Diagonal(K_bounds=(1.0, args.K_max), B_bounds=(0.01, args.B_max))
     out = Path(args.out)
@@ -202,7 +204,7 @@ def _tune(args) -> int:
     elif args.resume and not state.exists():
         raise JaximpError(f"--resume: no saved run at {state}")
     result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law, param=box,
-                  patience=args.patience, progress=True, save_to=state, substeps=args.substeps)
+                  patience=args.patience, progress=True, save_to=state, substeps=args.substeps, starts=args.starts)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
@@ -369,8 +371,10 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
     tun.add_argument("--steps", type=int, default=100, help="update steps (default 100)")
-    tun.add_argument("--lr", type=float, default=2.0,
-                     help="initial Adam learning rate on the bounded log-gains, cosine-decayed to 2%% (default 2)")
+    tun.add_argument("--lr", type=float, default=None,
+                     help="initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default: tune's, 0.5)")
+    tun.add_argument("--starts", type=int, default=8,
+                     help="starts run at once: the initial gains and random spreads around them (default 8)")
     tun.add_argument("--K-max", type=float, default=1e4, help="largest stiffness allowed (default 1e4)")
     tun.add_argument("--B-max", type=float, default=1e3, help="largest damping allowed (default 1e3)")
     tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")

@@ -52,6 +52,8 @@ class TuneResult:
       before, after: results of the first scenario with the initial and the tuned gains.
       steps: update steps run; rollouts: rollouts differentiated (steps x scenarios x starts).
       nonfinite_gradients: steps whose gradient had a non-finite entry (set to zero, counted here).
+      rejected_steps: steps undone (over all starts) because they made the loss more than
+        ``REJECT_RATIO`` times the start's best.
       wall_time: seconds, compile included.
 
     Example:
@@ -71,6 +73,7 @@ class TuneResult:
     steps: int
     rollouts: int
     nonfinite_gradients: int
+    rejected_steps: int
     wall_time: float
 
 
@@ -80,9 +83,20 @@ class TuneResult:
 _MIN_ROWS_PER_DEVICE = 64
 # From about this many rows per device the staged derivative (jaximp.compile.derivatives_staged) is faster.
 _STAGED_FROM_ROWS = 48
+# A step whose loss exceeds this many times the start's best is undone (see tune).
+REJECT_RATIO = 1.5
+# The default optimiser's initial learning rate: on the realistic plant (experiments/realistic_tuning.py)
+# 0.05 had reached a loss of 12.6 after 60 s, 0.5 reached 1.05 in 25 steps, 1.0 and 2.0 overshot into
+# unstable settings (undone, but slower).
+DEFAULT_LR = 0.5
+# Default starts from one gains0, and their spread in the unconstrained parameters: on the realistic
+# plant 8 starts took 0.8 s a step against 0.7 s for one, and reached a loss of 0.67 where single
+# starts ended between 1.05 and 12 (experiments/realistic_tuning.py).
+DEFAULT_STARTS = 8
+START_SPREAD = 0.5
 
 FORMAT = "jaximp-tune-state"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 @dataclasses.dataclass
@@ -100,6 +114,8 @@ class _RunState:
     nonfinite: int = 0
     since_best: int = 0
     elapsed: float = 0.0
+    scale: np.ndarray | None = None
+    rejected: int = 0
 
     TREES = ("theta", "opt_state", "best_theta")
     HISTORIES = ("losses", "norms", "Ks", "Bs")
@@ -107,7 +123,8 @@ class _RunState:
     def save(self, path: Path, fp: str) -> None:
         arrays = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION), "fingerprint": np.array(fp),
                   "best_loss": self.best_loss, "nonfinite": np.array(self.nonfinite),
-                  "since_best": np.array(self.since_best), "elapsed": np.array(self.elapsed)}
+                  "since_best": np.array(self.since_best), "elapsed": np.array(self.elapsed), "scale": self.scale,
+                  "rejected": np.array(self.rejected)}
         for name in self.TREES:
             for i, leaf in enumerate(jax.tree_util.tree_leaves(getattr(self, name))):
                 arrays[f"{name}_{i}"] = np.asarray(leaf)
@@ -131,7 +148,8 @@ class _RunState:
             trees[name] = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(s, jnp.result_type(leaf)) for s, leaf in zip(saved, leaves)])
         histories = {name: list(data[name]) for name in cls.HISTORIES}
         return cls(**trees, best_loss=data["best_loss"], **histories, nonfinite=int(data["nonfinite"]),
-                   since_best=int(data["since_best"]), elapsed=float(data["elapsed"]))
+                   since_best=int(data["since_best"]), elapsed=float(data["elapsed"]), scale=data["scale"],
+                   rejected=int(data["rejected"]))
 
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
@@ -182,6 +200,8 @@ def tune(
     save_every: int = 10,
     devices: int | None = None,
     substeps: int = 1,
+    starts: int = DEFAULT_STARTS,
+    seed: int = 0,
 ) -> TuneResult:
     """Tune impedance gains by gradient descent through the rollout.
 
@@ -191,8 +211,17 @@ def tune(
         across them.
       gains0: initial gains; with a leading batch axis ``(S, 6)``, ``S`` starts run at once and
         the best is returned.
+      starts: for unbatched ``gains0``, how many starts run at once: ``gains0`` itself and
+        ``starts - 1`` random perturbations of its unconstrained parameters (normal, standard
+        deviation ``START_SPREAD``, from ``seed``), all in one batch; the best is returned. A
+        batch of a few starts costs little more per step than one, and on a rough loss (a plant
+        near its stability boundary) it is what finds a good basin (see the README's tuning
+        section). ``starts=1`` runs ``gains0`` alone.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
-      steps: update steps. optimizer: default Adam (0.05) after global-norm clipping at 100.
+      steps: update steps. optimizer: default Adam at learning rate ``DEFAULT_LR`` (on the
+        parameterisation's unconstrained values) with a cosine decay to 5 % over ``steps``, after
+        global-norm clipping at 100; steps that make the loss much worse are undone either way
+        (``TuneResult.rejected_steps``).
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
@@ -232,6 +261,8 @@ def tune(
         raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
     if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
+    if not (isinstance(starts, int) and starts >= 1):
+        raise JaximpError(f"starts must be a positive integer, got {starts!r}")
     if not (isinstance(save_every, int) and save_every >= 1):
         raise JaximpError(f"save_every must be a positive integer, got {save_every!r}")
     if save_to is not None and Path(save_to).suffix != ".npz":
@@ -241,15 +272,25 @@ def tune(
     arm, wall, refs, q0, dq0, f_ext, dt, model = _stack_scenarios(scenarios, dt)
     model = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), model)
     param = Diagonal() if param is None else param
-    optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(0.05))
+    optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(DEFAULT_LR, steps, 0.05)))
     engine = make_engine(arm, config.physics_step(dt), wall, config.engine)
 
     multistart = bool(gains0.batch_shape)
-    starts = gains0.batch_shape[0] if multistart else 1
     gains_np = jax.tree_util.tree_map(np.asarray, gains0)
-    start_gains = [jax.tree_util.tree_map(lambda a: a[i], gains_np) for i in range(starts)] if multistart else [gains_np]
+    if multistart:
+        starts = gains0.batch_shape[0]
+        start_gains = [jax.tree_util.tree_map(lambda a: a[i], gains_np) for i in range(starts)]
+    else:
+        start_gains = [gains_np]
     F_d = jnp.asarray(np.asarray(start_gains[0].F_d), q0.dtype)
-    theta = jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack(a), q0.dtype), *[param.init(g) for g in start_gains])
+    theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[param.init(g) for g in start_gains])
+    if not multistart:
+        leaves, treedef = jax.tree_util.tree_flatten(theta)
+        rng = np.random.default_rng(seed)
+        # Start 0 is gains0 itself; the others are spread around it in the unconstrained space.
+        leaves = [np.concatenate([a, a + START_SPREAD * rng.normal(size=(starts - 1,) + a.shape[1:])]) for a in leaves]
+        theta = jax.tree_util.tree_unflatten(treedef, leaves)
+    theta = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta)
     opt_state = jax.vmap(optimizer.init)(theta)
 
     # One row per (start, scenario), padded to a multiple of the device count with copies of row
@@ -279,18 +320,19 @@ def tune(
 
     rows = _devices.shard_batch(jax.vmap(one_row), n_dev, (0, 0, 0))
 
-    def update(th, state, inputs):
+    def update(th, state, scale, inputs):
         values, grads = rows(jax.tree_util.tree_map(lambda a: a[row_start], th), inputs, weight)
         per_start = lambda a: jax.ops.segment_sum(a, row_start, starts)  # noqa: E731
         loss, grads = per_start(values), jax.tree_util.tree_map(per_start, grads)
 
-        def apply(th, state, grads):
+        def apply(th, state, scale, grads):
             finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))
             grads = jax.tree_util.tree_map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
             updates, state = optimizer.update(grads, state, th)
+            updates = jax.tree_util.tree_map(lambda u: scale * u, updates)
             return optim.apply_updates(th, updates), state, optim.global_norm(grads), finite
 
-        th, state, norm, finite = jax.vmap(apply)(th, state, grads)
+        th, state, norm, finite = jax.vmap(apply)(th, state, scale, grads)
         return th, state, loss, norm, finite
 
     step_fn = _compile.jit(update)
@@ -300,21 +342,22 @@ def tune(
     if progress is None:
         progress = sys.stderr.isatty()
     progress = progress is True
-    run = _RunState(theta=theta, opt_state=opt_state, best_theta=theta, best_loss=np.full(starts, np.inf))
+    run = _RunState(theta=theta, opt_state=opt_state, best_theta=theta, best_loss=np.full(starts, np.inf),
+                    scale=np.ones(starts))
     if save_to is not None:
         save_to = Path(save_to)
         inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext, *jax.tree_util.tree_leaves(model)]
-        fp = fingerprint(arm, (objective, param, config, checkpoint, truncation, min_improvement), inputs)
+        fp = fingerprint(arm, (objective, param, config, checkpoint, truncation, min_improvement, starts, seed), inputs)
         if save_to.exists():
             run = _RunState.load(save_to, fp, run)
     losses, norms, Ks, Bs = run.losses, run.norms, run.Ks, run.Bs
     theta, opt_state, best_theta, best_loss = run.theta, run.opt_state, run.best_theta, run.best_loss
-    nonfinite, since_best = run.nonfinite, run.since_best
+    nonfinite, since_best, scale, rejected = run.nonfinite, run.since_best, run.scale, run.rejected
     started = time.perf_counter() - run.elapsed
 
     def save():
         _RunState(theta, opt_state, best_theta, best_loss, losses, norms, Ks, Bs, nonfinite, since_best,
-                  time.perf_counter() - started).save(save_to, fp)
+                  time.perf_counter() - started, scale, rejected).save(save_to, fp)
 
     bar = tqdm(total=steps, initial=len(losses), desc="tune", unit="step", disable=not progress, file=sys.stderr)
     for k in range(len(losses), steps):
@@ -322,7 +365,7 @@ def tune(
             break
         current = theta
         gains_now = jax.vmap(lambda th: param.gains(th, F_d))(current)
-        theta, opt_state, loss, norm, finite = step_fn(theta, opt_state, row_inputs)
+        theta, opt_state, loss, norm, finite = step_fn(theta, opt_state, jnp.asarray(scale, q0.dtype), row_inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
         nonfinite += int((~finite).sum())
         # The loss returned belongs to the parameters before this update.
@@ -330,6 +373,16 @@ def tune(
         since_best = 0 if improved.any() else since_best + 1
         better = loss < best_loss
         best_theta = jax.tree_util.tree_map(lambda b, c: jnp.where(better.reshape((-1,) + (1,) * (c.ndim - 1)), c, b), best_theta, current)
+        # A step that made the loss much worse (an unstable setting, a diverged run) is undone:
+        # that start goes back to its best parameters and tries again with half the step (the
+        # optimiser's state goes on, its schedule too); steps that improve grow it back, so a
+        # learning rate that is too large costs a few halvings instead of the run.
+        bad = ~(loss <= REJECT_RATIO * best_loss) & np.isfinite(best_loss)
+        if bad.any():
+            rejected += int(bad.sum())
+            back = lambda b, c: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (c.ndim - 1)), b, c)  # noqa: E731
+            theta = jax.tree_util.tree_map(back, best_theta, theta)
+        scale = np.where(bad, scale * 0.5, np.where(better, np.minimum(1.0, scale * 1.25), scale))
         best_loss = np.minimum(best_loss, loss)
         losses.append(loss)
         norms.append(norm)
@@ -360,10 +413,11 @@ def tune(
         grad_norm_history=np.stack(norms)[:, winner],
         K_history=np.stack(Ks)[:, winner],
         B_history=np.stack(Bs)[:, winner],
-        before=run(start_gains[winner]),
+        before=run(start_gains[winner] if multistart else gains_np),
         after=run(tuned),
         steps=len(losses),
         rollouts=len(losses) * len(scenarios) * starts,
         nonfinite_gradients=nonfinite,
+        rejected_steps=rejected,
         wall_time=wall_time,
     )

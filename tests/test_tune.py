@@ -143,6 +143,31 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     assert result.K_history.shape == (15, 6) and result.nonfinite_gradients == 0
     stalled = tune(sc, sc.gains, steps=30, patience=2, min_improvement=0.5)
     assert stalled.steps < 30
+    # One gains0: DEFAULT_STARTS starts in one batch, the first of them gains0 itself.
+    spread = tune(sc, sc.gains, steps=2)
+    assert spread.loss_history_all.shape == (2, jaximp.tuning.DEFAULT_STARTS)
+    assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, steps=1, starts=1).loss_history[0], rel=1e-5)
+    assert len(set(np.round(spread.loss_history_all[0], 4))) == jaximp.tuning.DEFAULT_STARTS
+    with pytest.raises(JaximpError, match="starts must be a positive integer"):
+        tune(sc, sc.gains, starts=0)
+
+
+def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
+    """A learning rate far too large: each step that makes the loss more than REJECT_RATIO times
+    the best (here 1.05, to see it on a short run) is undone (the next loss is the best one's
+    again) and the step halves, so the run still ends better than it started."""
+    monkeypatch.setattr(jaximp.tuning, "REJECT_RATIO", 1.05)
+    sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    # With a long transport delay, stiff settings track worse: a big step lands there.
+    delayed = jaximp.Actuator(saturation="smooth", delay=10)
+    result = tune(sc, sc.gains, steps=12, optimizer=jaximp.optim.adam(3.0), actuator=delayed)
+    history = result.loss_history
+    assert result.rejected_steps > 0
+    for k in range(1, len(history) - 1):
+        best = history[:k].min()
+        if history[k] > jaximp.tuning.REJECT_RATIO * best:
+            assert history[k + 1] == pytest.approx(best, rel=1e-5), (k, history)
+    assert history.min() < history[0]
 
 
 def test_tune_bad_input(planar):
@@ -218,7 +243,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
     direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
     walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0)) for d in (0.005, 0.01)]
     scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
-    result = tune(scenarios, gains, steps=1)
+    result = tune(scenarios, gains, steps=1, starts=1)
     objective = Objective()
     alone = []
     for sc in scenarios:
@@ -248,11 +273,13 @@ def test_tune_shards_starts_and_scenarios_across_devices():
         scenarios = [Scenario(planar, ref, gains, q0=Q0), Scenario(planar, ref, gains, q0=Q0 + 0.02)]
         starts = jaximp.Gains(K=np.array([[50.0] * 6, [20.0] * 6, [80.0] * 6]), B=np.array([[5.0] * 6, [2.0] * 6, [9.0] * 6]))
         last = jaximp.Gains(K=starts.K[2], B=starts.B[2])
+        # A small fixed step: the check is on sharding, whose float32 sums differ in order.
+        opt = jaximp.optim.adam(0.05)
         runs = dict(
-            sharded=jaximp.tune(scenarios, starts, steps=4, devices=2).loss_history_all[:, 2],
-            alone=jaximp.tune(scenarios, last, steps=4, devices=1).loss_history,
-            padded=jaximp.tune(scenarios[:1], starts, steps=4, devices=2).loss_history_all,
-            one_device=jaximp.tune(scenarios[:1], starts, steps=4, devices=1).loss_history_all,
+            sharded=jaximp.tune(scenarios, starts, steps=4, devices=2, optimizer=opt).loss_history_all[:, 2],
+            alone=jaximp.tune(scenarios, last, steps=4, devices=1, starts=1, optimizer=opt).loss_history,
+            padded=jaximp.tune(scenarios[:1], starts, steps=4, devices=2, optimizer=opt).loss_history_all,
+            one_device=jaximp.tune(scenarios[:1], starts, steps=4, devices=1, optimizer=opt).loss_history_all,
         )
         print("RESULT", json.dumps({k: np.asarray(v).tolist() for k, v in runs.items()}))
         """
