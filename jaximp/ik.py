@@ -51,9 +51,14 @@ def _finite_range(arm: Arm):
 
 
 @functools.lru_cache(maxsize=32)
-def _batched_ik(arm: Arm, x64: bool):
-    del x64  # part of the cache key: the traced model's precision
-    return _compile.jit(jax.vmap(functools.partial(ik_iterations, arm), in_axes=(None, None, 0)))
+def _batched_ik(arm: Arm, x64: bool, starts: int):
+    """DLS from ``starts`` starts at once, compiled ahead of time: an executable takes numbers and
+    gives numbers, also when called inside a user's jax.jit/grad (simulate without q0), where a
+    jitted function would be traced into the caller's program instead."""
+    dtype = jnp.float64 if x64 else jnp.float32
+    fn = _compile.jit(jax.vmap(functools.partial(ik_iterations, arm), in_axes=(None, None, 0)))
+    shapes = [jax.ShapeDtypeStruct(shape, dtype) for shape in ((3,), (3, 3), (starts, arm.nv))]
+    return fn.lower(*shapes).compile()
 
 
 def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts: int = 16, seed: int = 0, tol=None):
@@ -91,14 +96,12 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
     lo, hi = _finite_range(arm)
     rng = np.random.default_rng(seed)
     starts = np.vstack([np.clip(q_init, lo, hi), rng.uniform(lo, hi, size=(restarts, arm.nv))])
-    # Numbers in, numbers out, also when called inside a user's jax.jit/grad (simulate without q0).
-    with jax.ensure_compile_time_eval():
-        q, err, ok = _search(arm, p_d, R_d, starts, lo, hi, tol, x64)
-        if not ok.any():
-            # Before calling a pose unreachable, a wider search: four times as many random starts.
-            more = rng.uniform(lo, hi, size=(4 * max(restarts, 16), arm.nv))
-            q2, err2, ok2 = _search(arm, p_d, R_d, more, lo, hi, tol, x64)
-            starts, q, err, ok = np.vstack([starts, more]), np.vstack([q, q2]), np.vstack([err, err2]), np.concatenate([ok, ok2])
+    q, err, ok = _search(arm, p_d, R_d, starts, lo, hi, tol, x64)
+    if not ok.any():
+        # Before calling a pose unreachable, a wider search: four times as many random starts.
+        more = rng.uniform(lo, hi, size=(4 * max(restarts, 16), arm.nv))
+        q2, err2, ok2 = _search(arm, p_d, R_d, more, lo, hi, tol, x64)
+        starts, q, err, ok = np.vstack([starts, more]), np.vstack([q, q2]), np.vstack([err, err2]), np.concatenate([ok, ok2])
     if not ok.any():
         worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
         best = int(np.argmin(worst))
@@ -122,7 +125,9 @@ def _binding(arm: Arm, q, lo, hi) -> str:
 def _search(arm: Arm, p_d, R_d, starts, lo, hi, tol, x64: bool, polish: int = 8):
     """DLS from every start at once, then, if none converged, bounded least squares from the
     ``polish`` starts DLS got closest with: ``(q, error, converged)`` per start."""
-    q, err = _batched_ik(arm, x64)(jnp.asarray(p_d), jnp.asarray(R_d), jnp.asarray(starts))
+    # NumPy inputs: under a caller's trace, jnp.asarray would make them tracers.
+    dtype = np.float64 if x64 else np.float32
+    q, err = _batched_ik(arm, x64, len(starts))(*(np.asarray(a, dtype) for a in (p_d, R_d, starts)))
     q, err = np.array(q), np.array(err)
     worst = np.maximum(np.abs(err[:, :3]).max(axis=1), np.abs(err[:, 3:]).max(axis=1))
     ok = worst <= tol

@@ -136,7 +136,7 @@ def test_ik_reaches_poses_against_the_joint_limits(puma, x64):
     p, R = (np.asarray(a) for a in kinematics.ee_pose(puma, q_true))
     lo, hi = ik._finite_range(puma)
     starts = np.vstack([puma.home, np.random.default_rng(0).uniform(lo, hi, size=(16, 6))])
-    _, err = ik._batched_ik(puma, True)(p, R, starts)
+    _, err = ik._batched_ik(puma, True, len(starts))(p, R, starts)
     assert np.abs(np.asarray(err)).max(axis=1).min() > 1e-3  # DLS alone: no start converges
     q = jaximp.solve_ik(puma, p, R)
     p_q, R_q = kinematics.ee_pose(puma, q)
