@@ -186,7 +186,6 @@ def simulate(
         raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
-    control.check_arm(config.law, arm)
     # A servo-driven arm's joint damping is part of its servos, which the admittance law drives.
     if not (config.law.compensate_friction or arm.servo_driven or _traced(gains.B) or _traced(q0)):
         _warn_joint_damping(arm, gains, np.asarray(q0))
