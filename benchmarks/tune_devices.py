@@ -40,7 +40,7 @@ def main():
     rows = []
     for devices in (1, 2):
         stamps = []
-        jaximp.tune(scenarios, starts, steps=args.steps, devices=devices, progress=lambda *_: stamps.append(time.perf_counter()))
+        jaximp.tune(scenarios, starts, method="gradient", steps=args.steps, devices=devices, progress=lambda *_: stamps.append(time.perf_counter()))
         per_step = float(np.median(np.diff(stamps)))
         rows.append({"devices": devices, "step_s": per_step, "rows": args.starts * args.scenarios, "T": args.T})
         print(f"devices {devices}: {per_step:.3f} s per step ({args.starts} starts x {args.scenarios} scenarios, T = {args.T})", flush=True)

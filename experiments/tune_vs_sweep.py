@@ -1,4 +1,4 @@
-"""Gradient tuning against a dense grid sweep on the original's default 5 s scenario.
+"""Gradient tuning (`tune(method="gradient")`) against a dense grid sweep on the original's default 5 s scenario.
 
 From K = diag(100, 100, 100, 10, 10, 10), B = diag(10, 10, 10, 1, 1, 1) with the "jt" law, tune
 all 12 diagonal gains for 100 Adam steps (learning rate 2 on the bounded log-gains, cosine-decayed
@@ -45,7 +45,8 @@ def main():
     optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(2.0, steps, 0.02)))
     box = param.Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.01, 1e3))
     # One start, as the README's table was measured (tune's default runs 8).
-    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True, starts=1)
+    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True,
+                 method="gradient", starts=1)
     tune_time = time.perf_counter() - t
     rms_before = float(metrics.rms_position_error(tuned.before))
     rms_after = float(metrics.rms_position_error(tuned.after))

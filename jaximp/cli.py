@@ -2,7 +2,7 @@
 
   jaximp info [ARM]            model summary
   jaximp simulate [options]    the original's scenario (or yours): results, metrics, figures
-  jaximp tune [options]        gradient tuning of K and B on the default scenario
+  jaximp tune [options]        tuning of K and B on the default scenario (CMA-ES, or gradient descent)
   jaximp sweep [options]       a K x B grid (or a Latin hypercube) of gain scales: table, figures, best gains
   jaximp animate RESULT.npz... the arm moving through one or several saved runs, as a GIF (or MP4)
 """
@@ -192,10 +192,14 @@ def _tune(args) -> int:
     sc = scenario.default(duration=args.duration, dt=args.dt)
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     objective = Objective(position=1.0, orientation=args.orientation_weight, torque_limit=10.0)
+    if args.method == "cmaes" and (args.lr is not None or args.starts is not None):
+        raise JaximpError("--lr and --starts apply to --method gradient; CMA-ES takes --population")
+    if args.method == "gradient" and args.population is not None:
+        raise JaximpError("--population applies to --method cmaes")
     optimizer = None  # tune's default
     if args.lr is not None:
         optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
-    print(f"jaximp tune: {sc.arm.name}, law {args.law}, {len(sc.reference)} steps per rollout, {args.steps} updates")
+    print(f"jaximp tune: {sc.arm.name}, law {args.law}, {len(sc.reference)} steps per rollout, {args.method}, {args.steps} steps")
     box = param.Diagonal(K_bounds=(1.0, args.K_max), B_bounds=(0.01, args.B_max))
     out = Path(args.out)
     state = out / "tune_state.npz"
@@ -203,13 +207,15 @@ def _tune(args) -> int:
         state.unlink()  # a fresh run; --resume keeps it
     elif args.resume and not state.exists():
         raise JaximpError(f"--resume: no saved run at {state}")
-    result = tune(sc, gains0, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law, param=box,
-                  patience=args.patience, progress=True, save_to=state, substeps=args.substeps, starts=args.starts)
+    result = tune(sc, gains0, method=args.method, objective=objective, steps=args.steps, optimizer=optimizer, law=args.law,
+                  param=box, patience=args.patience, progress=True, save_to=state, substeps=args.substeps,
+                  starts=args.starts, population=args.population)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
     history = {
-        "loss": result.loss_history.tolist(), "grad_norm": result.grad_norm_history.tolist(),
+        "method": result.method, "loss": result.loss_history.tolist(),
+        "grad_norm": None if result.grad_norm_history is None else result.grad_norm_history.tolist(),
         "K": result.K_history.tolist(), "B": result.B_history.tolist(), "steps": result.steps,
         "rollouts": result.rollouts, "wall_time_s": result.wall_time, "nonfinite_gradients": result.nonfinite_gradients,
         "rms_position_error_before_m": before, "rms_position_error_after_m": after,
@@ -367,14 +373,17 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
     sim.set_defaults(func=_simulate)
 
-    tun = sub.add_parser("tune", help="tune K and B by gradient descent on the default scenario")
+    tun = sub.add_parser("tune", help="tune K and B on the default scenario, by CMA-ES (default) or gradient descent")
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
-    tun.add_argument("--steps", type=int, default=100, help="update steps (default 100)")
+    tun.add_argument("--method", choices=["cmaes", "gradient"], default="cmaes",
+                     help="CMA-ES on batched rollouts (default: it won every comparison in the README) or gradient descent")
+    tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient) (default 100)")
+    tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 64)")
     tun.add_argument("--lr", type=float, default=None,
-                     help="initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default: tune's, 0.5)")
-    tun.add_argument("--starts", type=int, default=8,
-                     help="starts run at once: the initial gains and random spreads around them (default 8)")
+                     help="gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
+    tun.add_argument("--starts", type=int, default=None,
+                     help="gradient: starts run at once, the initial gains and random spreads around them (default 8)")
     tun.add_argument("--K-max", type=float, default=1e4, help="largest stiffness allowed (default 1e4)")
     tun.add_argument("--B-max", type=float, default=1e3, help="largest damping allowed (default 1e3)")
     tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")

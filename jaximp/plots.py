@@ -229,7 +229,7 @@ def pareto_front(table, x="rms_torque", y="rms_position_error"):
 
 
 def loss_curve(tuned):
-    """Tuning loss per step (log scale) and the gradient norm.
+    """Tuning loss per step (log scale) and, for gradient descent, the gradient norm.
 
     Example:
       >>> loss_curve(tune(sc, sc.gains, steps=50))   # doctest: +SKIP
@@ -237,12 +237,13 @@ def loss_curve(tuned):
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ax.semilogy(np.arange(1, tuned.steps + 1), tuned.loss_history, label="loss")
     ax.semilogy(np.arange(1, tuned.steps + 1), np.minimum.accumulate(tuned.loss_history), "--", label="best so far")
-    ax2 = ax.twinx()
-    ax2.semilogy(np.arange(1, tuned.steps + 1), tuned.grad_norm_history, color="0.6", lw=0.8, label="|gradient|")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    ax2.set_ylabel("gradient norm")
-    ax.set_title("Gain tuning: loss per step")
+    if tuned.grad_norm_history is not None:
+        ax2 = ax.twinx()
+        ax2.semilogy(np.arange(1, tuned.steps + 1), tuned.grad_norm_history, color="0.6", lw=0.8, label="|gradient|")
+        ax2.set_ylabel("gradient norm")
+    ax.set_xlabel("generation" if tuned.method == "cmaes" else "step")
+    ax.set_ylabel("loss" if tuned.method == "gradient" else "loss of the generation's best")
+    ax.set_title(f"Gain tuning ({tuned.method}): loss per {'generation' if tuned.method == 'cmaes' else 'step'}")
     ax.legend(loc="upper right")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()

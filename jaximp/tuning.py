@@ -1,11 +1,12 @@
-"""``tune``: gradient descent on impedance gains through the whole closed-loop rollout.
+"""``tune``: impedance gains tuned through the whole closed-loop rollout, by CMA-ES (the default)
+or by gradient descent.
 
-One jitted update differentiates the objective, averaged over a batch of scenarios, with respect
-to unconstrained parameters (:mod:`jaximp.param`), for one or several starting gains at once
-(multi-start). Every (start, scenario) pair is one row of a single batch, sharded across the
-process's devices as :func:`jaximp.sweep` shards its settings; each start's gradient is the mean
-of its rows'. Reverse mode rematerialises each step (``jax.checkpoint``), so memory stays bounded
-on long rollouts.
+Both search the unconstrained parameters of a parameterisation (:mod:`jaximp.param`) and score a
+candidate by the objective averaged over a batch of scenarios. Every (candidate, scenario) pair is
+one row of a single batch, sharded across the process's devices as :func:`jaximp.sweep` shards its
+settings. CMA-ES (the ``cmaes`` package) evaluates one generation per batch; gradient descent
+differentiates the batch for several starts at once, rematerialising each step in reverse mode
+(``jax.checkpoint``) so memory stays bounded on long rollouts.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from tqdm import tqdm
 
 from jaximp import compile as _compile
@@ -43,17 +45,20 @@ class TuneResult:
     """Outcome of :func:`tune`.
 
     Attributes:
-      gains: the best gains found (lowest loss seen; of the best start with multi-start).
+      method: ``"cmaes"`` or ``"gradient"``.
+      gains: the best gains found (lowest loss seen).
       params: their unconstrained parameters.
-      loss_history: ``(steps,)`` loss per step (of the best start); ``(steps, starts)`` in
+      loss_history: ``(steps,)`` per step: the loss of the best start (gradient), or of the
+        generation's best candidate (CMA-ES); ``(steps, starts)`` or ``(steps, population)`` in
         ``loss_history_all``.
-      grad_norm_history: ``(steps,)`` global gradient norm per step.
-      K_history, B_history: ``(steps, 6)`` diagonals of the gains at each step (best start).
+      grad_norm_history: ``(steps,)`` global gradient norm per step (best start); None for CMA-ES.
+      K_history, B_history: ``(steps, 6)`` diagonals of the gains behind ``loss_history``.
       before, after: results of the first scenario with the initial and the tuned gains.
-      steps: update steps run; rollouts: rollouts differentiated (steps x scenarios x starts).
+      steps: steps (generations) run; rollouts: rollouts run (steps x scenarios x starts or
+        population).
       nonfinite_gradients: steps whose gradient had a non-finite entry (set to zero, counted here).
       rejected_steps: steps undone (over all starts) because they made the loss more than
-        ``REJECT_RATIO`` times the start's best.
+        ``REJECT_RATIO`` times the start's best (gradient only).
       wall_time: seconds, compile included.
 
     Example:
@@ -61,11 +66,12 @@ class TuneResult:
       >>> result.gains, result.loss_history[-1], result.after.q.shape  # doctest: +SKIP
     """
 
+    method: str
     gains: Gains
     params: object
     loss_history: np.ndarray
     loss_history_all: np.ndarray
-    grad_norm_history: np.ndarray
+    grad_norm_history: np.ndarray | None
     K_history: np.ndarray
     B_history: np.ndarray
     before: Result
@@ -95,8 +101,29 @@ DEFAULT_LR = 0.5
 DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
+METHODS = ("cmaes", "gradient")
+# CMA-ES: candidates per generation (one batch of rollouts) and the initial step size in the
+# parameterisation's unconstrained values. On the realistic plant over 60 s (one seed), sigma 0.5
+# and 1.0 ended level (0.361 and 0.361 on 12 diagonal gains, 0.114 and 0.113 on 42 Cholesky
+# parameters) but 1.0 was ahead at 15 s (0.43 against 1.32; 0.51 against no finished generation).
+DEFAULT_POPULATION = 64
+DEFAULT_SIGMA = 1.0
+
 FORMAT = "jaximp-tune-state"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+
+
+def _save_state(path: Path, fp: str, arrays: dict) -> None:
+    tag = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION), "fingerprint": np.array(fp)}
+    atomic_write(path, lambda f: np.savez(f, **tag, **arrays))
+
+
+def _load_state(path: Path, fp: str) -> dict:
+    data = read_npz(path, FORMAT, FORMAT_VERSION, "tuning state")
+    if str(data["fingerprint"]) != fp:
+        raise JaximpError(f"{path} holds a different tuning run (other scenarios, gains, objective, method or options); "
+                          "delete it or pass another save_to to start afresh")
+    return data
 
 
 @dataclasses.dataclass
@@ -121,8 +148,7 @@ class _RunState:
     HISTORIES = ("losses", "norms", "Ks", "Bs")
 
     def save(self, path: Path, fp: str) -> None:
-        arrays = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION), "fingerprint": np.array(fp),
-                  "best_loss": self.best_loss, "nonfinite": np.array(self.nonfinite),
+        arrays = {"best_loss": self.best_loss, "nonfinite": np.array(self.nonfinite),
                   "since_best": np.array(self.since_best), "elapsed": np.array(self.elapsed), "scale": self.scale,
                   "rejected": np.array(self.rejected)}
         for name in self.TREES:
@@ -130,15 +156,12 @@ class _RunState:
                 arrays[f"{name}_{i}"] = np.asarray(leaf)
         for name in self.HISTORIES:
             arrays[name] = np.stack(getattr(self, name))
-        atomic_write(path, lambda f: np.savez(f, **arrays))
+        _save_state(path, fp, arrays)
 
     @classmethod
     def load(cls, path: Path, fp: str, template: "_RunState") -> "_RunState":
         """The saved state, its pytrees rebuilt on the structure (and dtype) of ``template``'s."""
-        data = read_npz(path, FORMAT, FORMAT_VERSION, "tuning state")
-        if str(data["fingerprint"]) != fp:
-            raise JaximpError(f"{path} holds a different tuning run (other scenarios, gains, objective or options); "
-                              "delete it or pass another save_to to start afresh")
+        data = _load_state(path, fp)
         trees = {}
         for name in cls.TREES:
             leaves, treedef = jax.tree_util.tree_flatten(getattr(template, name))
@@ -179,143 +202,61 @@ def _stack_scenarios(scenarios: Sequence[Scenario], dt):
     return arm, wall, refs, q0, dq0, f_ext, prepared[0][4], model
 
 
-def tune(
-    scenarios: Sequence[Scenario] | Scenario,
-    gains0: Gains,
-    *,
-    objective: Objective = Objective(),
-    steps: int = 100,
-    optimizer: optim.GradientTransformation | None = None,
-    param=None,
-    law: str = "jt",
-    actuator: Actuator | None = None,
-    law_config=None,
-    dt: float | None = None,
-    checkpoint: bool = True,
-    truncation: int | None = None,
-    patience: int | None = None,
-    min_improvement: float = 1e-4,
-    progress=None,
-    save_to=None,
-    save_every: int = 10,
-    devices: int | None = None,
-    substeps: int = 1,
-    starts: int = DEFAULT_STARTS,
-    seed: int = 0,
-) -> TuneResult:
-    """Tune impedance gains by gradient descent through the rollout.
+@dataclasses.dataclass(frozen=True)
+class _Problem:
+    """What both tuners share: the batched loss of candidates' unconstrained parameters, and the
+    run's bookkeeping (progress, stopping, saving)."""
 
-    Args:
-      scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
-        references must have equal length); the loss is their mean, so the gains are robust
-        across them.
-      gains0: initial gains; with a leading batch axis ``(S, 6)``, ``S`` starts run at once and
-        the best is returned.
-      starts: for unbatched ``gains0``, how many starts run at once: ``gains0`` itself and
-        ``starts - 1`` random perturbations of its unconstrained parameters (normal, standard
-        deviation ``START_SPREAD``, from ``seed``), all in one batch; the best is returned. A
-        batch of a few starts costs little more per step than one, and on a rough loss (a plant
-        near its stability boundary) it is what finds a good basin (see the README's tuning
-        section). ``starts=1`` runs ``gains0`` alone.
-      objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
-      steps: update steps. optimizer: default Adam at learning rate ``DEFAULT_LR`` (on the
-        parameterisation's unconstrained values) with a cosine decay to 5 % over ``steps``, after
-        global-norm clipping at 100; steps that make the loss much worse are undone either way
-        (``TuneResult.rejected_steps``).
-      param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
-      law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
-        is the smooth saturation (hard clipping has zero gradient beyond the limits).
-      checkpoint: rematerialise steps in reverse mode (memory ~ one step, not T).
-      truncation: optional truncated backpropagation window (steps).
-      patience: stop when the best loss has not improved by ``min_improvement`` (relative) for
-        this many steps.
-      progress: a progress bar on stderr showing the loss, the best loss and the gradient norm
-        (default: when stderr is a terminal), or a callable ``progress(step, steps, best_loss)``
-        called after each step.
-      save_to: a ``.npz`` path where the run's state (parameters, optimiser state, best so far,
-        histories) is written atomically every ``save_every`` steps and at the end. Called again
-        with the same arguments (and optimiser), ``tune`` resumes from it, after checking that it
-        holds the same run; ``steps`` may be raised to continue a finished one.
-      devices: how many of this process's devices to shard the (start, scenario) rows across
-        (see :func:`jaximp.use_cpu_cores`); default all of them once there are at least 64 rows
-        per device, else one (below that, sharding a gradient was measured slower).
+    param: object
+    F_d: jax.Array
+    row_loss: object  # (theta, row inputs) -> loss of one (candidate, scenario) row
+    row_inputs: tuple  # per scenario, stacked on axis 0
+    n_scenarios: int
+    dtype: object
+    devices: int | None
+    steps: int
+    patience: int | None
+    min_improvement: float
+    progress: bool
+    report: object
+    save_to: Path | None
+    save_every: int
+    fingerprint: str | None
 
-    Returns:
-      a :class:`TuneResult`.
+    def rows(self, candidates: int, min_rows_per_device: int):
+        """Rows for ``candidates`` x the scenarios, padded to a multiple of the device count with
+        copies of row 0 at weight 0: ``(n_devices, rows_per_device, candidate_of_row, weight,
+        inputs)``; a candidate's loss is the weighted sum of its rows'."""
+        n_rows = candidates * self.n_scenarios
+        n_dev = _devices.count(self.devices)
+        if self.devices is None and n_rows < min_rows_per_device * n_dev:
+            n_dev = 1
+        per_device = -(-n_rows // n_dev)
+        row = np.arange(per_device * n_dev)
+        weight = jnp.asarray(np.where(row < n_rows, 1.0 / self.n_scenarios, 0.0), self.dtype)
+        row = np.where(row < n_rows, row, 0)
+        inputs = jax.tree_util.tree_map(lambda a: a[row % self.n_scenarios], self.row_inputs)
+        return n_dev, per_device, row // self.n_scenarios, weight, inputs
 
-    Example:
-      >>> from jaximp import param, scenario
-      >>> from jaximp.objectives import Objective
-      >>> sc = scenario.default()
-      >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, torque_limit=10.0), steps=100,
-      ...               param=param.Diagonal(K_bounds=(1, 1e4), B_bounds=(0.01, 1e3)))   # doctest: +SKIP
-    """
-    if isinstance(scenarios, Scenario):
-        scenarios = [scenarios]
-    scenarios = list(scenarios)
-    if not scenarios:
-        raise JaximpError("tune needs at least one scenario")
-    if not (isinstance(steps, int) and steps >= 1):
-        raise JaximpError(f"steps must be a positive integer, got {steps!r}")
-    if not isinstance(objective, Objective):
-        raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
-    if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
-        raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
-    if not (isinstance(starts, int) and starts >= 1):
-        raise JaximpError(f"starts must be a positive integer, got {starts!r}")
-    if not (isinstance(save_every, int) and save_every >= 1):
-        raise JaximpError(f"save_every must be a positive integer, got {save_every!r}")
-    if save_to is not None and Path(save_to).suffix != ".npz":
-        raise JaximpError(f"save_to must be a .npz path, got {str(save_to)!r}")
-    actuator = Actuator(saturation="smooth") if actuator is None else actuator
-    config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall, substeps=substeps)
-    arm, wall, refs, q0, dq0, f_ext, dt, model = _stack_scenarios(scenarios, dt)
-    model = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), model)
-    param = Diagonal() if param is None else param
-    optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(DEFAULT_LR, steps, 0.05)))
-    engine = make_engine(arm, config.physics_step(dt), wall, config.engine)
+    def bar(self, done: int):
+        return tqdm(total=self.steps, initial=done, desc="tune", unit="step", disable=not self.progress, file=sys.stderr)
 
-    multistart = bool(gains0.batch_shape)
-    gains_np = jax.tree_util.tree_map(np.asarray, gains0)
-    if multistart:
-        starts = gains0.batch_shape[0]
-        start_gains = [jax.tree_util.tree_map(lambda a: a[i], gains_np) for i in range(starts)]
-    else:
-        start_gains = [gains_np]
-    F_d = jnp.asarray(np.asarray(start_gains[0].F_d), q0.dtype)
-    theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[param.init(g) for g in start_gains])
-    if not multistart:
-        leaves, treedef = jax.tree_util.tree_flatten(theta)
-        rng = np.random.default_rng(seed)
-        # Start 0 is gains0 itself; the others are spread around it in the unconstrained space.
-        leaves = [np.concatenate([a, a + START_SPREAD * rng.normal(size=(starts - 1,) + a.shape[1:])]) for a in leaves]
-        theta = jax.tree_util.tree_unflatten(treedef, leaves)
-    theta = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta)
-    opt_state = jax.vmap(optimizer.init)(theta)
+    def stalled(self, since_best: int) -> bool:
+        return bool(self.patience) and since_best >= self.patience
 
-    # One row per (start, scenario), padded to a multiple of the device count with copies of row
-    # 0 at weight 0; a start's loss and gradient are the weighted sums of its rows'.
-    n_rows = starts * len(scenarios)
-    n_dev = _devices.count(devices)
-    if devices is None and n_rows < _MIN_ROWS_PER_DEVICE * n_dev:
-        n_dev = 1
-    rows_per_device = -(-n_rows // n_dev)
-    row = np.arange(rows_per_device * n_dev)
-    weight = jnp.asarray(np.where(row < n_rows, 1.0 / len(scenarios), 0.0), q0.dtype)
-    row = np.where(row < n_rows, row, 0)
-    row_start, row_scenario = row // len(scenarios), row % len(scenarios)
-    row_inputs = jax.tree_util.tree_map(lambda a: a[row_scenario], (refs, q0, dq0, f_ext, model))
 
-    def one_row(th, inputs, w):
-        ref, q, dq, f, params = inputs
+def _diag(a):
+    a = np.asarray(a)
+    return np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a
 
-        def loss(th):
-            r = rollout.rollout(with_model_params(engine, params), config, ref, param.gains(th, F_d), q, dq, f,
-                                checkpoint=checkpoint, truncation=truncation)
-            return objective(r, F_d)
 
-        with _compile.staged_derivatives(rows_per_device >= _STAGED_FROM_ROWS):
-            value, grads = jax.value_and_grad(loss)(th)
+def _descend(problem: _Problem, theta, optimizer, starts: int):
+    """Multi-start gradient descent; returns the winner's parameters and the histories."""
+    n_dev, per_device, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
+
+    def one_row(th, row, w):
+        with _compile.staged_derivatives(per_device >= _STAGED_FROM_ROWS):
+            value, grads = jax.value_and_grad(problem.row_loss)(th, row)
         return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
 
     rows = _devices.shard_batch(jax.vmap(one_row), n_dev, (0, 0, 0))
@@ -336,88 +277,297 @@ def tune(
         return th, state, loss, norm, finite
 
     step_fn = _compile.jit(update)
-    diag = lambda a: np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
-
-    report = progress if callable(progress) else (lambda step, total, best: None)
-    if progress is None:
-        progress = sys.stderr.isatty()
-    progress = progress is True
-    run = _RunState(theta=theta, opt_state=opt_state, best_theta=theta, best_loss=np.full(starts, np.inf),
-                    scale=np.ones(starts))
-    if save_to is not None:
-        save_to = Path(save_to)
-        inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext, *jax.tree_util.tree_leaves(model)]
-        fp = fingerprint(arm, (objective, param, config, checkpoint, truncation, min_improvement, starts, seed), inputs)
-        if save_to.exists():
-            run = _RunState.load(save_to, fp, run)
-    losses, norms, Ks, Bs = run.losses, run.norms, run.Ks, run.Bs
-    theta, opt_state, best_theta, best_loss = run.theta, run.opt_state, run.best_theta, run.best_loss
-    nonfinite, since_best, scale, rejected = run.nonfinite, run.since_best, run.scale, run.rejected
+    run = _RunState(theta=theta, opt_state=jax.vmap(optimizer.init)(theta), best_theta=theta,
+                    best_loss=np.full(starts, np.inf), scale=np.ones(starts))
+    if problem.save_to is not None and problem.save_to.exists():
+        run = _RunState.load(problem.save_to, problem.fingerprint, run)
     started = time.perf_counter() - run.elapsed
-
-    def save():
-        _RunState(theta, opt_state, best_theta, best_loss, losses, norms, Ks, Bs, nonfinite, since_best,
-                  time.perf_counter() - started, scale, rejected).save(save_to, fp)
-
-    bar = tqdm(total=steps, initial=len(losses), desc="tune", unit="step", disable=not progress, file=sys.stderr)
-    for k in range(len(losses), steps):
-        if patience and since_best >= patience:
+    bar = problem.bar(len(run.losses))
+    for k in range(len(run.losses), problem.steps):
+        if problem.stalled(run.since_best):
             break
-        current = theta
-        gains_now = jax.vmap(lambda th: param.gains(th, F_d))(current)
-        theta, opt_state, loss, norm, finite = step_fn(theta, opt_state, jnp.asarray(scale, q0.dtype), row_inputs)
+        current = run.theta
+        gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
+        theta, run.opt_state, loss, norm, finite = step_fn(current, run.opt_state, jnp.asarray(run.scale, problem.dtype), inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
-        nonfinite += int((~finite).sum())
+        run.nonfinite += int((~finite).sum())
         # The loss returned belongs to the parameters before this update.
-        improved = loss < best_loss * (1 - min_improvement)
-        since_best = 0 if improved.any() else since_best + 1
-        better = loss < best_loss
-        best_theta = jax.tree_util.tree_map(lambda b, c: jnp.where(better.reshape((-1,) + (1,) * (c.ndim - 1)), c, b), best_theta, current)
+        improved = loss < run.best_loss * (1 - problem.min_improvement)
+        run.since_best = 0 if improved.any() else run.since_best + 1
+        better = loss < run.best_loss
+        run.best_theta = jax.tree_util.tree_map(lambda b, c: jnp.where(better.reshape((-1,) + (1,) * (c.ndim - 1)), c, b), run.best_theta, current)
         # A step that made the loss much worse (an unstable setting, a diverged run) is undone:
         # that start goes back to its best parameters and tries again with half the step (the
         # optimiser's state goes on, its schedule too); steps that improve grow it back, so a
         # learning rate that is too large costs a few halvings instead of the run.
-        bad = ~(loss <= REJECT_RATIO * best_loss) & np.isfinite(best_loss)
+        bad = ~(loss <= REJECT_RATIO * run.best_loss) & np.isfinite(run.best_loss)
         if bad.any():
-            rejected += int(bad.sum())
+            run.rejected += int(bad.sum())
             back = lambda b, c: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (c.ndim - 1)), b, c)  # noqa: E731
-            theta = jax.tree_util.tree_map(back, best_theta, theta)
-        scale = np.where(bad, scale * 0.5, np.where(better, np.minimum(1.0, scale * 1.25), scale))
-        best_loss = np.minimum(best_loss, loss)
-        losses.append(loss)
-        norms.append(norm)
-        Ks.append(diag(np.asarray(gains_now.K)))
-        Bs.append(diag(np.asarray(gains_now.B)))
-        if save_to is not None and (k + 1) % save_every == 0:
-            save()
-        bar.set_postfix(loss=f"{loss.min():.4g}", best=f"{best_loss.min():.4g}", grad=f"{norm[np.argmin(loss)]:.3g}", refresh=False)
+            theta = jax.tree_util.tree_map(back, run.best_theta, theta)
+        run.theta = theta
+        run.scale = np.where(bad, run.scale * 0.5, np.where(better, np.minimum(1.0, run.scale * 1.25), run.scale))
+        run.best_loss = np.minimum(run.best_loss, loss)
+        run.losses.append(loss)
+        run.norms.append(norm)
+        run.Ks.append(_diag(gains_now.K))
+        run.Bs.append(_diag(gains_now.B))
+        run.elapsed = time.perf_counter() - started
+        if problem.save_to is not None and (k + 1) % problem.save_every == 0:
+            run.save(problem.save_to, problem.fingerprint)
+        bar.set_postfix(loss=f"{loss.min():.4g}", best=f"{run.best_loss.min():.4g}", grad=f"{norm[np.argmin(loss)]:.3g}", refresh=False)
         bar.update()
-        report(k + 1, steps, float(best_loss.min()))
+        problem.report(k + 1, problem.steps, float(run.best_loss.min()))
     bar.close()
-    if save_to is not None:
+    run.elapsed = time.perf_counter() - started
+    if problem.save_to is not None:
+        run.save(problem.save_to, problem.fingerprint)
+    winner = int(np.argmin(run.best_loss))
+    losses = np.stack(run.losses)
+    return dict(winner=winner, params=jax.tree_util.tree_map(lambda a: np.asarray(a[winner]), run.best_theta),
+                loss_history=losses[:, winner], loss_history_all=losses, grad_norm_history=np.stack(run.norms)[:, winner],
+                K_history=np.stack(run.Ks)[:, winner], B_history=np.stack(run.Bs)[:, winner],
+                nonfinite_gradients=run.nonfinite, rejected_steps=run.rejected, wall_time=run.elapsed)
+
+
+def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int):
+    """CMA-ES on the flattened unconstrained parameters, one generation per batch of rollouts."""
+    from cmaes import CMA
+
+    x0, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: jnp.asarray(a, problem.dtype), theta0))
+    n_dev, _, row_candidate, weight, inputs = problem.rows(population, 1)
+    rows = _devices.shard_batch(jax.vmap(lambda th, row, w: w * problem.row_loss(th, row)), n_dev, (0, 0, 0))
+
+    def evaluate(xs, inputs):
+        values = rows(jax.vmap(unravel)(xs[row_candidate]), inputs, weight)
+        return jax.ops.segment_sum(values, row_candidate, population)
+
+    evaluate = _compile.jit(evaluate)
+    es = CMA(mean=np.asarray(x0, float), sigma=sigma, population_size=population, seed=seed)
+    xs_all, values_all, elapsed = [], [], 0.0
+    if problem.save_to is not None and problem.save_to.exists():
+        data = _load_state(problem.save_to, problem.fingerprint)
+        # cmaes draws every candidate from its seeded generator, so asking again and telling the
+        # saved values rebuilds its state exactly, without a rollout.
+        for xs, values in zip(data["candidates"], data["values"]):
+            asked = np.array([es.ask() for _ in range(population)])
+            if not np.allclose(asked, xs, rtol=1e-6, atol=1e-9):
+                raise JaximpError(f"{problem.save_to} cannot be replayed by this version of cmaes; delete it to start afresh")
+            es.tell(list(zip(xs, values)))
+            xs_all.append(xs)
+            values_all.append(values)
+        elapsed = float(data["elapsed"])
+
+    def save():
+        _save_state(problem.save_to, problem.fingerprint, {"candidates": np.array(xs_all).reshape(-1, population, x0.size),
+                                                           "values": np.array(values_all).reshape(-1, population),
+                                                           "elapsed": np.array(elapsed)})
+
+    best_loss = min((float(v.min()) for v in values_all), default=np.inf)
+    since_best = 0
+    started = time.perf_counter() - elapsed
+    bar = problem.bar(len(values_all))
+    for k in range(len(values_all), problem.steps):
+        if problem.stalled(since_best):
+            break
+        xs = np.array([es.ask() for _ in range(population)])
+        values = np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float)
+        # A non-finite loss (a run the objective could not score) ranks last.
+        es.tell(list(zip(xs, np.where(np.isfinite(values), values, np.finfo(float).max))))
+        since_best = 0 if values.min() < best_loss * (1 - problem.min_improvement) else since_best + 1
+        best_loss = min(best_loss, float(values.min()))
+        xs_all.append(xs)
+        values_all.append(values)
+        elapsed = time.perf_counter() - started
+        if problem.save_to is not None and (k + 1) % problem.save_every == 0:
+            save()
+        bar.set_postfix(loss=f"{values.min():.4g}", best=f"{best_loss:.4g}", refresh=False)
+        bar.update()
+        problem.report(k + 1, problem.steps, best_loss)
+    bar.close()
+    elapsed = time.perf_counter() - started
+    if problem.save_to is not None:
         save()
-    wall_time = time.perf_counter() - started
-    winner = int(np.argmin(best_loss))
-    params = jax.tree_util.tree_map(lambda a: np.asarray(a[winner]), best_theta)
-    tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, params), F_d))
+    losses, candidates = np.array(values_all), np.array(xs_all)
+    leader = np.argmin(losses, axis=1)
+    gen_best = candidates[np.arange(len(leader)), leader]
+    gains = jax.vmap(lambda x: problem.param.gains(unravel(x), problem.F_d))(jnp.asarray(gen_best, problem.dtype))
+    winner = np.unravel_index(np.argmin(losses), losses.shape)
+    params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(candidates[winner], problem.dtype)))
+    return dict(winner=0, params=params, loss_history=losses[np.arange(len(leader)), leader], loss_history_all=losses,
+                grad_norm_history=None, K_history=_diag(gains.K), B_history=_diag(gains.B), nonfinite_gradients=0,
+                rejected_steps=0, wall_time=elapsed)
+
+
+def tune(
+    scenarios: Sequence[Scenario] | Scenario,
+    gains0: Gains,
+    *,
+    method: str = "cmaes",
+    objective: Objective = Objective(),
+    steps: int = 100,
+    param=None,
+    population: int | None = None,
+    sigma: float | None = None,
+    optimizer: optim.GradientTransformation | None = None,
+    starts: int | None = None,
+    law: str = "jt",
+    actuator: Actuator | None = None,
+    law_config=None,
+    dt: float | None = None,
+    checkpoint: bool = True,
+    truncation: int | None = None,
+    patience: int | None = None,
+    min_improvement: float = 1e-4,
+    progress=None,
+    save_to=None,
+    save_every: int = 10,
+    devices: int | None = None,
+    substeps: int = 1,
+    seed: int = 0,
+) -> TuneResult:
+    """Tune impedance gains through the rollout, by CMA-ES (default) or by gradient descent.
+
+    The default is the method that won in every comparison we ran under equal wall-clock budgets
+    (README, "Tuning on the realistic plant"): CMA-ES through batched rollouts reached lower
+    losses sooner than gradient descent, on 12 and on 42 parameters.
+
+    Args:
+      scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
+        references must have equal length); the loss is their mean, so the gains are robust
+        across them.
+      gains0: initial gains (CMA-ES's initial mean). For ``method="gradient"`` a leading batch
+        axis ``(S, 6)`` runs ``S`` starts at once and the best is returned.
+      method: ``"cmaes"``: CMA-ES (the ``cmaes`` package) on the parameterisation's unconstrained
+        values, each generation of ``population`` candidates one batch of rollouts, no
+        derivatives; ``"gradient"``: multi-start gradient descent through the rollout.
+      objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
+      steps: generations (CMA-ES) or update steps (gradient).
+      param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
+      population, sigma: CMA-ES's candidates per generation (default ``DEFAULT_POPULATION``) and
+        initial step size in the unconstrained values (default ``DEFAULT_SIGMA``).
+      optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
+        values) with a cosine decay to 5 % over ``steps``, after global-norm clipping at 100;
+        steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
+        its step halved either way (``TuneResult.rejected_steps``).
+      starts: gradient only, for unbatched ``gains0``: how many starts run at once (default
+        ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
+        unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``).
+      law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
+        is the smooth saturation (hard clipping has zero gradient beyond the limits).
+      checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
+        step, not T); an optional truncated backpropagation window (steps).
+      patience: stop when the best loss has not improved by ``min_improvement`` (relative) for
+        this many steps.
+      progress: a progress bar on stderr showing the loss and the best loss (default: when stderr
+        is a terminal), or a callable ``progress(step, steps, best_loss)`` called after each step.
+      save_to: a ``.npz`` path where the run's state is written atomically every ``save_every``
+        steps and at the end. Called again with the same arguments, ``tune`` resumes from it,
+        after checking that it holds the same run; ``steps`` may be raised to continue a
+        finished one.
+      devices: how many of this process's devices to shard the (candidate, scenario) rows across
+        (see :func:`jaximp.use_cpu_cores`); default all of them, except for gradients with fewer
+        than 64 rows per device (sharding those was measured slower).
+      seed: CMA-ES's sampling, or the gradient starts' spread.
+
+    Returns:
+      a :class:`TuneResult`.
+
+    Example:
+      >>> from jaximp import param, scenario
+      >>> from jaximp.objectives import Objective
+      >>> sc = scenario.default()
+      >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, torque_limit=10.0), steps=100,
+      ...               param=param.Diagonal(K_bounds=(1, 1e4), B_bounds=(0.01, 1e3)))   # doctest: +SKIP
+    """
+    if isinstance(scenarios, Scenario):
+        scenarios = [scenarios]
+    scenarios = list(scenarios)
+    if not scenarios:
+        raise JaximpError("tune needs at least one scenario")
+    if method not in METHODS:
+        raise JaximpError(f"method must be one of {METHODS}, got {method!r}")
+    if not (isinstance(steps, int) and steps >= 1):
+        raise JaximpError(f"steps must be a positive integer, got {steps!r}")
+    if not isinstance(objective, Objective):
+        raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
+    if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
+        raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
+    if not (isinstance(save_every, int) and save_every >= 1):
+        raise JaximpError(f"save_every must be a positive integer, got {save_every!r}")
+    if save_to is not None and Path(save_to).suffix != ".npz":
+        raise JaximpError(f"save_to must be a .npz path, got {str(save_to)!r}")
+    gradient_only = {"optimizer": optimizer, "starts": starts, "truncation": truncation}
+    if method == "cmaes":
+        given = [name for name, value in gradient_only.items() if value is not None]
+        if given or gains0.batch_shape:
+            raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' only; CMA-ES "
+                              "searches around one gains0 with population= candidates per generation")
+        population = DEFAULT_POPULATION if population is None else population
+        sigma = DEFAULT_SIGMA if sigma is None else sigma
+        if not (isinstance(population, int) and population >= 2):
+            raise JaximpError(f"population must be an integer >= 2, got {population!r}")
+        if not (isinstance(sigma, (int, float)) and 0 < sigma < np.inf):
+            raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
+    else:
+        if population is not None or sigma is not None:
+            raise JaximpError("population and sigma apply to method='cmaes' only")
+        starts = DEFAULT_STARTS if starts is None else starts
+        if not (isinstance(starts, int) and starts >= 1):
+            raise JaximpError(f"starts must be a positive integer, got {starts!r}")
+    actuator = Actuator(saturation="smooth") if actuator is None else actuator
+    config = make_config(law=law, actuator=actuator, law_config=law_config, scene_=scenarios[0].wall, substeps=substeps)
+    arm, wall, refs, q0, dq0, f_ext, dt, model = _stack_scenarios(scenarios, dt)
+    model = jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), model)
+    param = Diagonal() if param is None else param
+    if method == "gradient":
+        optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(DEFAULT_LR, steps, 0.05)))
+    engine = make_engine(arm, config.physics_step(dt), wall, config.engine)
+
+    gains_np = jax.tree_util.tree_map(np.asarray, gains0)
+    if gains0.batch_shape:
+        starts = gains0.batch_shape[0]
+        start_gains = [jax.tree_util.tree_map(lambda a: a[i], gains_np) for i in range(starts)]
+    else:
+        start_gains = [gains_np]
+    F_d = jnp.asarray(np.asarray(start_gains[0].F_d), q0.dtype)
+    theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[param.init(g) for g in start_gains])
+
+    def row_loss(th, row):
+        ref, q, dq, f, params = row
+        r = rollout.rollout(with_model_params(engine, params), config, ref, param.gains(th, F_d), q, dq, f,
+                            checkpoint=checkpoint, truncation=truncation)
+        return objective(r, F_d)
+
+    fp = None
+    if save_to is not None:
+        save_to = Path(save_to)
+        inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext, *jax.tree_util.tree_leaves(model)]
+        options = (method, objective, param, config, checkpoint, truncation, min_improvement, starts, population, sigma, seed)
+        fp = fingerprint(arm, options, inputs)
+    report = progress if callable(progress) else (lambda step, total, best: None)
+    problem = _Problem(param=param, F_d=F_d, row_loss=row_loss, row_inputs=(refs, q0, dq0, f_ext, model),
+                       n_scenarios=len(scenarios), dtype=q0.dtype, devices=devices, steps=steps, patience=patience,
+                       min_improvement=min_improvement, progress=sys.stderr.isatty() if progress is None else progress is True,
+                       report=report, save_to=save_to, save_every=save_every, fingerprint=fp)
+    if method == "cmaes":
+        out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed)
+        batch = population
+    else:
+        if not gains0.batch_shape:
+            leaves, treedef = jax.tree_util.tree_flatten(theta)
+            rng = np.random.default_rng(seed)
+            # Start 0 is gains0 itself; the others are spread around it in the unconstrained space.
+            leaves = [np.concatenate([a, a + START_SPREAD * rng.normal(size=(starts - 1,) + a.shape[1:])]) for a in leaves]
+            theta = jax.tree_util.tree_unflatten(treedef, leaves)
+        out = _descend(problem, jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta), optimizer, starts)
+        batch = starts
+    winner = out.pop("winner")
+    tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))
     tuned = Gains(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
     first = scenarios[0]
     first_arm = with_payload(first.arm, first.payload) if first.payload > 0 else first.arm
     run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine, substeps=substeps).numpy()  # noqa: E731
-    losses_all = np.stack(losses)
-    return TuneResult(
-        gains=tuned,
-        params=params,
-        loss_history=losses_all[:, winner],
-        loss_history_all=losses_all,
-        grad_norm_history=np.stack(norms)[:, winner],
-        K_history=np.stack(Ks)[:, winner],
-        B_history=np.stack(Bs)[:, winner],
-        before=run(start_gains[winner] if multistart else gains_np),
-        after=run(tuned),
-        steps=len(losses),
-        rollouts=len(losses) * len(scenarios) * starts,
-        nonfinite_gradients=nonfinite,
-        rejected_steps=rejected,
-        wall_time=wall_time,
-    )
+    steps_run = len(out["loss_history"])
+    return TuneResult(method=method, gains=tuned, before=run(start_gains[winner] if gains0.batch_shape else gains_np),
+                      after=run(tuned), steps=steps_run, rollouts=steps_run * len(scenarios) * batch, **out)

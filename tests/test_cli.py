@@ -75,7 +75,7 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     gains = json.loads((out / "gains.json").read_text())
     assert set(gains) == {"K", "B", "F_d"} and len(gains["K"]) == 6
     history = json.loads((out / "history.json").read_text())
-    assert history["steps"] == 2 and len(history["loss"]) == 2
+    assert history["steps"] == 2 and len(history["loss"]) == 2 and history["method"] == "cmaes"
     for name in ("tune_loss.png", "tune_gains.png", "tune_before_after.png"):
         assert (out / name).is_file()
     assert "RMS position error" in capsys.readouterr().out
@@ -83,6 +83,13 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert main(["tune", "--steps", "3", "--duration", "0.2", "--out", str(out), "--resume"]) == 0
     resumed = json.loads((out / "history.json").read_text())
     assert resumed["steps"] == 3 and resumed["loss"][:2] == history["loss"]
+    # Gradient descent, from the CMA-ES result; CMA-ES refuses the gradient's options.
+    grad_out = tmp_path / "grad"
+    assert main(["tune", "--method", "gradient", "--steps", "1", "--starts", "2", "--duration", "0.2",
+                 "--gains", str(out / "gains.json"), "--out", str(grad_out)]) == 0
+    assert len(json.loads((grad_out / "history.json").read_text())["grad_norm"]) == 1
+    assert main(["tune", "--lr", "0.1", "--out", str(grad_out)]) == 2
+    assert "--lr and --starts apply to --method gradient" in capsys.readouterr().err
     # jaximp simulate reads the tuned gains.
     assert main(["simulate", "--duration", "0.3", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0
     # The before and after runs, side by side, titled by their names.

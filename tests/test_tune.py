@@ -135,21 +135,45 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     ref = planar_reference(planar, 0.3)
     sc = Scenario(planar, ref, jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     starts = jaximp.Gains(K=np.array([[50.0] * 6, [20.0] * 6]), B=np.array([[5.0] * 6, [2.0] * 6]))
-    result = tune([sc, sc], starts, steps=15, patience=50)
+    result = tune([sc, sc], starts, method="gradient", steps=15, patience=50)
     assert result.steps == 15 and result.rollouts == 15 * 2 * 2
     assert result.loss_history_all.shape == (15, 2)
     assert result.loss_history.min() < 0.7 * result.loss_history[0]
     assert float(metrics.rms_position_error(result.after)) < float(metrics.rms_position_error(result.before))
     assert result.K_history.shape == (15, 6) and result.nonfinite_gradients == 0
-    stalled = tune(sc, sc.gains, steps=30, patience=2, min_improvement=0.5)
+    stalled = tune(sc, sc.gains, method="gradient", steps=30, patience=2, min_improvement=0.5)
     assert stalled.steps < 30
     # One gains0: DEFAULT_STARTS starts in one batch, the first of them gains0 itself.
-    spread = tune(sc, sc.gains, steps=2)
+    spread = tune(sc, sc.gains, method="gradient", steps=2)
     assert spread.loss_history_all.shape == (2, jaximp.tuning.DEFAULT_STARTS)
-    assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, steps=1, starts=1).loss_history[0], rel=1e-5)
+    assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0], rel=1e-5)
     assert len(set(np.round(spread.loss_history_all[0], 4))) == jaximp.tuning.DEFAULT_STARTS
     with pytest.raises(JaximpError, match="starts must be a positive integer"):
-        tune(sc, sc.gains, starts=0)
+        tune(sc, sc.gains, method="gradient", starts=0)
+
+
+def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
+    """tune's default is CMA-ES: it lowers the loss, the best score it records is the loss of
+    simulate's run with the tuned gains, and the histories follow each generation's best."""
+    sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    two = [sc, Scenario(planar, sc.reference, sc.gains, q0=Q0 + 0.02)]
+    result = tune(two, sc.gains, steps=8, population=12, seed=1)
+    assert result.method == "cmaes" and result.grad_norm_history is None
+    assert result.loss_history_all.shape == (8, 12) and result.steps == 8 and result.rollouts == 8 * 12 * 2
+    np.testing.assert_array_equal(result.loss_history, result.loss_history_all.min(axis=1))
+    assert result.loss_history.min() < 0.7 * result.loss_history_all[0].max()
+    assert result.K_history.shape == (8, 6) and result.B_history.shape == (8, 6)
+    np.testing.assert_allclose(result.K_history[np.argmin(result.loss_history)], result.gains.K, rtol=1e-5)
+    objective = Objective()
+    alone = [float(objective(jaximp.simulate(planar, s.reference, result.gains, q0=s.q0,
+                                             actuator=jaximp.Actuator(saturation="smooth")), result.gains.F_d))
+             for s in two]
+    np.testing.assert_allclose(result.loss_history.min(), np.mean(alone), rtol=1e-4)
+    np.testing.assert_allclose(float(objective(result.after, result.gains.F_d)), alone[0], rtol=1e-5)
+    # Another seed draws other candidates; patience stops a run that no longer improves.
+    assert not np.array_equal(tune(sc, sc.gains, steps=1, population=12, seed=2).loss_history_all,
+                              tune(sc, sc.gains, steps=1, population=12, seed=1).loss_history_all)
+    assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
 def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
@@ -160,7 +184,7 @@ def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
     sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     # With a long transport delay, stiff settings track worse: a big step lands there.
     delayed = jaximp.Actuator(saturation="smooth", delay=10)
-    result = tune(sc, sc.gains, steps=12, optimizer=jaximp.optim.adam(3.0), actuator=delayed)
+    result = tune(sc, sc.gains, method="gradient", steps=12, optimizer=jaximp.optim.adam(3.0), actuator=delayed)
     history = result.loss_history
     assert result.rejected_steps > 0
     for k in range(1, len(history) - 1):
@@ -193,15 +217,31 @@ def test_tune_bad_input(planar):
         tune([sc, walled], sc.gains)
     with pytest.raises(JaximpError, match="Scenario.payload must be a mass >= 0"):
         tune(Scenario(planar, ref, sc.gains, q0=Q0, payload=-1.0), sc.gains)
+    with pytest.raises(JaximpError, match="method must be one of"):
+        tune(sc, sc.gains, method="adam")
+    for options in ({"optimizer": jaximp.optim.adam(0.1)}, {"starts": 4}, {"truncation": 10}):
+        with pytest.raises(JaximpError, match=f"{next(iter(options))} applies to method='gradient' only"):
+            tune(sc, sc.gains, **options)
+    batch = jaximp.Gains(K=np.full((2, 6), 50.0), B=np.full((2, 6), 5.0))
+    with pytest.raises(JaximpError, match="a batch of gains0 applies to method='gradient' only"):
+        tune(sc, batch)
+    with pytest.raises(JaximpError, match="population and sigma apply to method='cmaes' only"):
+        tune(sc, sc.gains, method="gradient", population=8)
+    with pytest.raises(JaximpError, match="population must be an integer >= 2"):
+        tune(sc, sc.gains, population=1)
+    with pytest.raises(JaximpError, match="sigma must be a positive step size"):
+        tune(sc, sc.gains, sigma=0.0)
     for devices in (0, 99, 1.5):
         with pytest.raises(JaximpError, match="devices must be between 1 and 1, got"):
             tune(sc, sc.gains, devices=devices)
 
 
-def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path):
+@pytest.mark.parametrize("method", jaximp.tuning.METHODS)
+def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path, method):
     """A run killed (SIGKILL) after step 4 of 6 resumes from its last save (step 4) and ends with
     the same histories and gains as an uninterrupted run; a different run refuses the file."""
     path = tmp_path / "tune.npz"
+    options = {"cmaes": {"population": 6}, "gradient": {"starts": 2}}[method]
     script = textwrap.dedent(
         f"""
         import os, signal, sys
@@ -215,7 +255,8 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path)
         def kill_after_four(step, steps, best):
             if step == 4:
                 os.kill(os.getpid(), signal.SIGKILL)
-        tune(sc, sc.gains, steps=6, save_to={str(path)!r}, save_every=2, progress=kill_after_four)
+        tune(sc, sc.gains, method={method!r}, steps=6, save_to={str(path)!r}, save_every=2, progress=kill_after_four,
+             **{options!r})
         print("NOT_KILLED")
         """
     )
@@ -224,14 +265,18 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path)
 
     sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     steps_run = []
-    resumed = tune(sc, sc.gains, steps=6, save_to=path, save_every=2, progress=lambda step, steps, best: steps_run.append(step))
+    resumed = tune(sc, sc.gains, method=method, steps=6, save_to=path, save_every=2,
+                   progress=lambda step, steps, best: steps_run.append(step), **options)
     assert steps_run == [5, 6]
-    whole = tune(sc, sc.gains, steps=6)
-    np.testing.assert_array_equal(resumed.loss_history, whole.loss_history)
+    whole = tune(sc, sc.gains, method=method, steps=6, **options)
+    np.testing.assert_array_equal(resumed.loss_history_all, whole.loss_history_all)
     np.testing.assert_array_equal(resumed.K_history, whole.K_history)
     np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
     with pytest.raises(JaximpError, match="holds a different tuning run"):
-        tune(sc, jaximp.Gains(K=[60] * 6, B=[5] * 6), steps=6, save_to=path)
+        tune(sc, jaximp.Gains(K=[60] * 6, B=[5] * 6), method=method, steps=6, save_to=path, **options)
+    other = next(m for m in jaximp.tuning.METHODS if m != method)
+    with pytest.raises(JaximpError, match="holds a different tuning run"):
+        tune(sc, sc.gains, method=other, steps=6, save_to=path)
 
 
 def test_tune_averages_over_payloads_and_wall_placements(planar):
@@ -243,7 +288,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
     direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
     walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0)) for d in (0.005, 0.01)]
     scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
-    result = tune(scenarios, gains, steps=1, starts=1)
+    result = tune(scenarios, gains, method="gradient", steps=1, starts=1)
     objective = Objective()
     alone = []
     for sc in scenarios:
@@ -256,8 +301,8 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
 
 def test_tune_shards_starts_and_scenarios_across_devices():
     """In a process with two devices: three starts x two scenarios (six rows, three per device)
-    give each start the history it gets alone on one device, and three starts x one scenario
-    (padded to four rows) the history of the one-device run."""
+    give each start the history it gets alone on one device, three starts x one scenario (padded
+    to four rows) the history of the one-device run, and CMA-ES the one-device run's scores."""
     script = textwrap.dedent(
         """
         import jax
@@ -276,10 +321,12 @@ def test_tune_shards_starts_and_scenarios_across_devices():
         # A small fixed step: the check is on sharding, whose float32 sums differ in order.
         opt = jaximp.optim.adam(0.05)
         runs = dict(
-            sharded=jaximp.tune(scenarios, starts, steps=4, devices=2, optimizer=opt).loss_history_all[:, 2],
-            alone=jaximp.tune(scenarios, last, steps=4, devices=1, starts=1, optimizer=opt).loss_history,
-            padded=jaximp.tune(scenarios[:1], starts, steps=4, devices=2, optimizer=opt).loss_history_all,
-            one_device=jaximp.tune(scenarios[:1], starts, steps=4, devices=1, optimizer=opt).loss_history_all,
+            sharded=jaximp.tune(scenarios, starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all[:, 2],
+            alone=jaximp.tune(scenarios, last, method="gradient", steps=4, devices=1, starts=1, optimizer=opt).loss_history,
+            padded=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all,
+            one_device=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=1, optimizer=opt).loss_history_all,
+            cma_sharded=jaximp.tune(scenarios, gains, steps=3, population=5, devices=2).loss_history_all,
+            cma_one_device=jaximp.tune(scenarios, gains, steps=3, population=5, devices=1).loss_history_all,
         )
         print("RESULT", json.dumps({k: np.asarray(v).tolist() for k, v in runs.items()}))
         """
@@ -290,6 +337,11 @@ def test_tune_shards_starts_and_scenarios_across_devices():
     np.testing.assert_allclose(runs["sharded"], runs["alone"], rtol=1e-5)
     np.testing.assert_allclose(runs["padded"], runs["one_device"], rtol=1e-5)
     assert runs["padded"].shape == (4, 3) and runs["alone"][-1] < runs["alone"][0]
+    # CMA-ES: 5 candidates x 2 scenarios (10 rows, 5 per device) score as on one device (its
+    # far-off candidates ring, and amplify float32 rounding of the other program to 2e-4).
+    np.testing.assert_allclose(runs["cma_sharded"], runs["cma_one_device"], rtol=1e-3)
+    np.testing.assert_allclose(runs["cma_sharded"].min(axis=1), runs["cma_one_device"].min(axis=1), rtol=1e-5)
+    assert runs["cma_sharded"].shape == (3, 5)
 
 
 def test_torque_rate_term_flags_chatter_and_has_a_correct_gradient(planar, x64):
