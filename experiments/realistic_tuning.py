@@ -1,7 +1,7 @@
 """`jaximp.tune`'s two methods against random search on the realistic plant, each under the same
 wall-clock budget (compilation included), on the same loss, for several seeds.
 
-  python experiments/realistic_tuning.py [--budget 60] [--gains diagonal|full] [--seeds 1]
+  python experiments/realistic_tuning.py [--budget 60] [--gains diagonal|full|schedule] [--seeds 1]
 
 Default 5 s scenario, law "jt", `Actuator.realistic(arm)`; loss = RMS position error (mm) + RMS
 orientation error (deg) + 10 x the torque-limit penalty (+1e4 if the run diverged), from the
@@ -10,7 +10,10 @@ original's gains. The gains:
   by Latin-hypercube batches of 256 in the same box;
 - ``full`` (42 parameters): SPD K and B through their Cholesky factors (`param.Cholesky`, K >= 1,
   B >= 0.01); random search by batches of 256 normal draws (standard deviation 0.5) around the
-  initial factors.
+  initial factors;
+- ``schedule`` (198 parameters): variable impedance K(t), B(t) on 16 knots, stable by construction
+  (`param.VariableImpedance`; inertia bound 1.5 x the largest task-space inertia seen along the
+  default run, alpha = B0 / (2 m) per axis); no random search (`sweep` takes constant gains).
 Methods: `jaximp.tune` with its defaults (CMA-ES, population 64, each generation one batch of
 rollouts); `jaximp.tune(method="gradient")` with its defaults (8 starts, Adam); random search
 through `sweep`. Writes experiments/results/realistic_tuning[_full].json (best loss against elapsed
@@ -82,6 +85,18 @@ class FullGains:
         return jaximp.Gains(K=np.asarray(g.K, float), B=np.asarray(g.B, float))
 
 
+class ScheduledGains:
+    """Variable impedance on 16 knots (param.VariableImpedance), from the constant initial gains."""
+
+    def __init__(self, gains0, sc):
+        run = jaximp.simulate(sc.arm, sc.reference, gains0)
+        masses = np.array([param.task_mass(sc.arm, q) for q in np.asarray(run.q)[::250]])
+        mass = 1.5 * masses.max(axis=0)
+        alpha = 0.5 * np.asarray(gains0.B) / mass
+        self.param = param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=16)
+        self.size = 6 + 12 * 16
+
+
 def run_tune(sc, actuator, budget, problem, seed, method):
     curve, start = [], time.perf_counter()
 
@@ -118,14 +133,15 @@ METHODS = {
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--budget", type=float, default=60.0, help="seconds per method, compilation included")
-    parser.add_argument("--gains", choices=["diagonal", "full"], default="diagonal",
-                        help="12 diagonal gains, or full SPD K and B (42 Cholesky parameters)")
+    parser.add_argument("--gains", choices=["diagonal", "full", "schedule"], default="diagonal",
+                        help="12 diagonal gains, full SPD K and B (42 Cholesky parameters) or K(t), B(t) (198)")
     parser.add_argument("--seeds", type=int, default=1, help="runs per method, seeds 0, 1, ...")
     args = parser.parse_args()
     sc = scenario.default()
     actuator = Actuator.realistic(sc.arm)
-    problem = (DiagonalGains if args.gains == "diagonal" else FullGains)(sc.gains)
-    curves = {name: [fn(sc, actuator, args.budget, problem, seed) for seed in range(args.seeds)] for name, fn in METHODS.items()}
+    problem = ScheduledGains(sc.gains, sc) if args.gains == "schedule" else {"diagonal": DiagonalGains, "full": FullGains}[args.gains](sc.gains)
+    methods = {name: fn for name, fn in METHODS.items() if args.gains != "schedule" or fn is not run_random}
+    curves = {name: [fn(sc, actuator, args.budget, problem, seed) for seed in range(args.seeds)] for name, fn in methods.items()}
     marks = [args.budget / 4, args.budget / 2, args.budget]
     best_at = lambda curve, mark: min([b for t, b in curve if t <= mark], default=np.inf)  # noqa: E731
     print(f"{args.gains} gains ({problem.size} parameters), {args.seeds} seed(s); median best loss by elapsed time "
@@ -141,7 +157,7 @@ def main():
             print(f"  seed {seed}: {name} reached the others' best {target:.4g} after "
                   + (f"{reached[0]:.1f} s" if reached else "never, within the budget"))
     OUT.mkdir(exist_ok=True)
-    stem = "realistic_tuning" + ("" if args.gains == "diagonal" else "_full")
+    stem = "realistic_tuning" + {"diagonal": "", "full": "_full", "schedule": "_schedule"}[args.gains]
     (OUT / f"{stem}.json").write_text(json.dumps({"budget_s": args.budget, "gains": args.gains, "curves": curves}, indent=2) + "\n")
     plot({name: runs[0] for name, runs in curves.items()}, args.budget, OUT / f"{stem}.png",
          f"Tuning {problem.size} gain parameters on the realistic plant")

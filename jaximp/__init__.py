@@ -1,12 +1,12 @@
 """jaximp: differentiable, batched impedance control of robot arms on JAX and MuJoCo MJX.
 
 The three verbs: :func:`simulate` (one run), :func:`sweep` (many settings at once) and
-:func:`tune` (gradient descent through the rollout).
+:func:`tune` (gains tuned through the rollout, by CMA-ES or gradient descent).
 
 Importing jaximp changes no global JAX setting.
 """
 
-from jaximp import external, metrics, rotation, trajectory
+from jaximp import external, metrics, rotation, schedule, trajectory
 from jaximp.actuator import Actuator
 from jaximp.arm import Arm, load_arm, with_payload
 from jaximp.compile import jit
@@ -16,6 +16,7 @@ from jaximp.errors import ArmError, JaximpError, ResultFileError, SimulationWarn
 from jaximp.ik import solve_ik
 from jaximp.kinematics import ee_jacobian, ee_pose
 from jaximp.result import Result, health_check, load_result
+from jaximp.schedule import GainSchedule
 from jaximp.scene import Wall
 from jaximp.simulate import simulate
 from jaximp.sweeping import SweepResult, load_sweep, sweep
@@ -28,6 +29,7 @@ __all__ = [
     "Actuator",
     "Arm",
     "ArmError",
+    "GainSchedule",
     "Gains",
     "JaximpError",
     "LawConfig",
@@ -53,6 +55,7 @@ __all__ = [
     "metrics",
     "quintic",
     "rotation",
+    "schedule",
     "simulate",
     "solve_ik",
     "sweep",

@@ -15,6 +15,7 @@ import numpy as np
 
 from jaximp.control import Gains
 from jaximp.errors import JaximpError
+from jaximp.schedule import GainSchedule, smooth_basis
 
 
 def _check_bounds(bounds, name):
@@ -144,6 +145,88 @@ class Cholesky:
 
     def gains(self, params: dict, F_d) -> Gains:
         return Gains(K=self._matrix(params["K"], self.K_min), B=self._matrix(params["B"], self.B_min), F_d=F_d)
+
+
+@dataclasses.dataclass(frozen=True)
+class VariableImpedance:
+    """Variable impedance K(t), B(t) on ``knots`` smooth knots, stable by construction: every
+    parameter value gives a schedule that meets Kronander and Billard's condition
+    (:mod:`jaximp.schedule`) for the axis inertias ``mass`` and rates ``alpha``.
+
+    Per axis, with ``w = k + alpha (b - alpha m)``: a share ``phi`` in (0.001, 0.999) of ``w``
+    goes to damping (``b = alpha m + phi w / alpha``, so condition 1 holds) and the rest is the
+    stiffness (``k = (1 - phi) w``); ``log w`` moves by a rate that may be anything below
+    ``log(1 + 0.99 * 2 alpha dt (1 - phi)) / dt`` (so condition 2 holds, with a 1 % margin) and
+    is capped so ``w <= K_max``, with ``K_min`` added. ``phi`` and the rate are smooth curves
+    (:func:`jaximp.schedule.smooth_basis`) through their knot values. Parameters: ``log w`` at
+    the start ``(6,)``, the share's logit and the rate at each knot ``(knots, 6)``: ``6 + 12 *
+    knots`` numbers (198 for 16 knots).
+
+    Attributes:
+      periods: control periods of the run (the reference's length). mass: ``(6,)`` upper bounds
+        of each axis's task-space inertia (kg, kg m^2; see :func:`task_mass`). alpha: the rate
+        per axis (1/s), at most ``B / mass`` of the initial gains (condition 1 at the start);
+        a larger alpha lets the stiffness rise faster. knots: knots per curve. dt: control period.
+
+    Example:
+      >>> vi = VariableImpedance(periods=1000, mass=[5, 5, 5, 0.1, 0.1, 0.1], alpha=[1, 1, 1, 5, 5, 5])
+      >>> g = Gains(K=[100] * 3 + [10] * 3, B=[10] * 3 + [1] * 3)
+      >>> schedule = vi.gains(vi.init(g), g.F_d)     # constant: the initial gains at every period
+      >>> np.asarray(schedule.K).shape
+      (1000, 6)
+    """
+
+    periods: int
+    mass: tuple
+    alpha: tuple
+    knots: int = 16
+    dt: float = 1e-3
+    K_min: float = 1.0
+    K_max: float = 1e5
+
+    # The share of w given to damping stays inside (SHARE_EDGE, 1 - SHARE_EDGE).
+    SHARE_EDGE = 1e-3
+
+    def __post_init__(self):
+        for name in ("mass", "alpha"):
+            value = np.broadcast_to(np.asarray(getattr(self, name), float), (6,))
+            if not np.all(np.isfinite(value) & (value > 0)):
+                raise JaximpError(f"{name} must be 6 positive values (or one), got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+        if not (isinstance(self.periods, int) and self.periods >= 2 and isinstance(self.knots, int) and 1 <= self.knots <= self.periods):
+            raise JaximpError(f"periods must be an integer >= 2 and knots between 1 and periods, got {self.periods!r}, {self.knots!r}")
+        if not (self.dt > 0 and 0 < self.K_min < self.K_max < np.inf):
+            raise JaximpError(f"need dt > 0 and 0 < K_min < K_max, got {self.dt!r}, {self.K_min!r}, {self.K_max!r}")
+
+    def init(self, gains: Gains) -> dict:
+        """Parameters of the constant schedule equal to ``gains``' diagonal."""
+        K, B = _diagonal(gains.K), _diagonal(gains.B)
+        mass, alpha = np.array(self.mass), np.array(self.alpha)
+        if K.shape != (6,) or np.any(B <= alpha * mass):
+            raise JaximpError(f"VariableImpedance starts from one diagonal setting with B > alpha * mass on every axis "
+                              f"(stability condition 1); B = {np.round(B, 4).tolist()}, alpha * mass = "
+                              f"{np.round(alpha * mass, 4).tolist()}: lower alpha or raise B")
+        w = np.clip(K + alpha * (B - alpha * mass) - self.K_min, 1e-9, self.K_max)
+        phi = np.clip(alpha * (B - alpha * mass) / (w + self.K_min), 2 * self.SHARE_EDGE, 1 - 2 * self.SHARE_EDGE)
+        u = (phi - self.SHARE_EDGE) / (1 - 2 * self.SHARE_EDGE)
+        return {"log_w": np.log(w), "share": np.tile(np.log(u) - np.log1p(-u), (self.knots, 1)),
+                "rate": np.zeros((self.knots, 6))}
+
+    def gains(self, params: dict, F_d) -> GainSchedule:
+        basis = smooth_basis(self.periods, self.knots)
+        dtype = jnp.result_type(params["log_w"])
+        alpha, mass = jnp.asarray(self.alpha, dtype), jnp.asarray(self.mass, dtype)
+        phi = self.SHARE_EDGE + (1 - 2 * self.SHARE_EDGE) * jax.nn.sigmoid(basis @ params["share"])
+        # The fastest rise of log w each period allows (with the larger share of its two ends).
+        ceiling = jnp.log1p(0.99 * 2 * alpha * self.dt * (1 - jnp.maximum(phi[1:], phi[:-1]))) / self.dt
+        # rate 0 holds w; towards -inf it approaches the ceiling; towards +inf w falls at any speed.
+        rate = ceiling * (1 - jax.nn.softplus((basis @ params["rate"])[:-1]) / np.log(2.0))
+        # log w[i+1] = min(log w[i] + rate[i] dt, log K_max), in closed form (a running maximum).
+        rise = jnp.concatenate([jnp.zeros((1, 6), dtype), jnp.cumsum(rate * self.dt, axis=0)])
+        cap = np.log(self.K_max)
+        log_w = rise + jnp.minimum(jnp.minimum(params["log_w"], cap), cap - jax.lax.cummax(rise, axis=0))
+        w = self.K_min + jnp.exp(log_w)
+        return GainSchedule(K=(1 - phi) * w, B=alpha * mass + phi * w / alpha, F_d=F_d)
 
 
 def task_mass(arm, q) -> np.ndarray:

@@ -26,6 +26,7 @@ from jaximp import control, kinematics, model_files, scene
 from jaximp.errors import JaximpError
 from jaximp.observation import Needs, condition_number
 from jaximp.result import Result
+from jaximp.schedule import GainSchedule
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,7 +169,8 @@ def rollout(
       engine: from :func:`jaximp.engines.make_engine` (MJX or the serial-chain fast path).
       reference: tuple ``(time (T,), position (T, 3), rotation (T, 3, 3), velocity (T, 6),
         acceleration (T, 6))``.
-      gains: unbatched :class:`jaximp.control.Gains`.
+      gains: unbatched :class:`jaximp.control.Gains`, or a :class:`jaximp.schedule.GainSchedule`
+        with one row per reference sample (variable impedance).
       q0, dq0: ``(nv,)`` initial state. f_ext: ``(T, 6)`` applied external wrench.
       checkpoint: rematerialise each step in reverse mode: memory of one step instead of T, and
         faster too on CPU (storing every step's intermediates costs more than recomputing them).
@@ -185,16 +187,23 @@ def rollout(
     rest = jnp.asarray(engine.arm.home, q0.dtype)
     key = jax.random.PRNGKey(config.actuator.seed)
 
+    T = time.shape[0]
+    scheduled = isinstance(gains, GainSchedule)
+    if scheduled and gains.K.shape[0] != T:
+        raise JaximpError(f"the gain schedule has {gains.K.shape[0]} periods for a reference of {T} samples")
+
     def body(c, inputs):
+        k, ref, f, per_period = inputs
         if truncation:
-            cut = inputs[0] % truncation == 0
+            cut = k % truncation == 0
             c = jax.tree_util.tree_map(lambda x: jnp.where(cut, jax.lax.stop_gradient(x), x), c)
-        return step(engine, config, key, rest, gains, c, inputs)
+        g = control.Gains(K=per_period[0], B=per_period[1], F_d=gains.F_d) if scheduled else gains
+        return step(engine, config, key, rest, g, c, (k, ref, f))
 
     if checkpoint:
         body = jax.checkpoint(body)
-    T = time.shape[0]
-    inputs = (jnp.arange(T), (position, rotation, velocity, acceleration), f_ext)
+    # A schedule's rows are scanned with the reference, so each period's gradient is its own.
+    inputs = (jnp.arange(T), (position, rotation, velocity, acceleration), f_ext, (gains.K, gains.B) if scheduled else None)
     final, samples = jax.lax.scan(body, carry, inputs)
     # The condition number from the stacked Jacobians, once per run (one batched SVD, never in
     # the step; dropped by XLA where nothing reads it).

@@ -259,7 +259,8 @@ def sweep(
     config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine,
                          substeps=substeps)
     if not isinstance(gains, Gains) or len(gains.batch_shape) != 1:
-        raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling")
+        raise JaximpError("sweep needs gains with one leading batch axis, e.g. K of shape (B, 6); see jaximp.sampling "
+                          "(gain schedules run through simulate or tune)")
     n = gains.batch_shape[0]
     unknown = set(in_axes) - set(BATCHABLE)
     if unknown:

@@ -34,6 +34,7 @@ from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
+from jaximp.schedule import GainSchedule
 from jaximp.arm import payload_template, with_payload
 from jaximp.engines import make_engine, with_model_params
 from jaximp.scene import stack_walls
@@ -52,7 +53,8 @@ class TuneResult:
         generation's best candidate (CMA-ES); ``(steps, starts)`` or ``(steps, population)`` in
         ``loss_history_all``.
       grad_norm_history: ``(steps,)`` global gradient norm per step (best start); None for CMA-ES.
-      K_history, B_history: ``(steps, 6)`` diagonals of the gains behind ``loss_history``.
+      K_history, B_history: ``(steps, 6)`` diagonals of the gains behind ``loss_history`` (of a
+        :class:`jaximp.schedule.GainSchedule`, their means over the run).
       before, after: results of the first scenario with the initial and the tuned gains.
       steps: steps (generations) run; rollouts: rollouts run (steps x scenarios x starts or
         population).
@@ -245,8 +247,11 @@ class _Problem:
         return bool(self.patience) and since_best >= self.patience
 
 
-def _diag(a):
+def _diag(gains, a):
+    """The diagonal of a gain ``(..., 6)``; of a schedule, its mean over the run."""
     a = np.asarray(a)
+    if isinstance(gains, GainSchedule):
+        return a.mean(axis=-2)
     return np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a
 
 
@@ -310,8 +315,8 @@ def _descend(problem: _Problem, theta, optimizer, starts: int):
         run.best_loss = np.minimum(run.best_loss, loss)
         run.losses.append(loss)
         run.norms.append(norm)
-        run.Ks.append(_diag(gains_now.K))
-        run.Bs.append(_diag(gains_now.B))
+        run.Ks.append(_diag(gains_now, gains_now.K))
+        run.Bs.append(_diag(gains_now, gains_now.B))
         run.elapsed = time.perf_counter() - started
         if problem.save_to is not None and (k + 1) % problem.save_every == 0:
             run.save(problem.save_to, problem.fingerprint)
@@ -395,7 +400,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
     winner = np.unravel_index(np.argmin(losses), losses.shape)
     params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(candidates[winner], problem.dtype)))
     return dict(winner=0, params=params, loss_history=losses[np.arange(len(leader)), leader], loss_history_all=losses,
-                grad_norm_history=None, K_history=_diag(gains.K), B_history=_diag(gains.B), nonfinite_gradients=0,
+                grad_norm_history=None, K_history=_diag(gains, gains.K), B_history=_diag(gains, gains.B), nonfinite_gradients=0,
                 rejected_steps=0, wall_time=elapsed)
 
 
@@ -564,7 +569,7 @@ def tune(
         batch = starts
     winner = out.pop("winner")
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))
-    tuned = Gains(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
+    tuned = type(tuned)(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
     first = scenarios[0]
     first_arm = with_payload(first.arm, first.payload) if first.payload > 0 else first.arm
     run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine, substeps=substeps).numpy()  # noqa: E731
