@@ -14,8 +14,8 @@ original's gains. The gains:
 - ``schedule`` (198 parameters): variable impedance K(t), B(t) on 16 knots, stable by construction
   (`param.VariableImpedance`; inertia bound 1.5 x the largest task-space inertia seen along the
   default run, alpha = B0 / (2 m) per axis); no random search (`sweep` takes constant gains).
-Methods: `jaximp.tune` with its defaults (CMA-ES, population 64, each generation one batch of
-rollouts); `jaximp.tune(method="gradient")` with its defaults (8 starts, Adam); random search
+Methods: `jaximp.tune` with its defaults (CMA-ES, each generation one batch of rollouts of
+`tuning.default_population` candidates: 256 for 12 parameters, 64 for 42 and 198); `jaximp.tune(method="gradient")` with its defaults (8 starts, Adam); random search
 through `sweep`. Writes experiments/results/realistic_tuning[_full].json (best loss against elapsed
 time per method and seed) and a .png figure (seed 0).
 """
@@ -124,9 +124,9 @@ def run_random(sc, actuator, budget, problem, seed):
 
 
 METHODS = {
-    "tune (defaults: CMA-ES)": lambda *a: run_tune(*a, method="cmaes"),
-    'tune(method="gradient")': lambda *a: run_tune(*a, method="gradient"),
-    "random search via sweep": run_random,
+    "cmaes": ("tune (defaults: CMA-ES)", lambda *a: run_tune(*a, method="cmaes")),
+    "gradient": ('tune(method="gradient")', lambda *a: run_tune(*a, method="gradient")),
+    "random": ("random search via sweep", run_random),
 }
 
 
@@ -136,28 +136,34 @@ def main():
     parser.add_argument("--gains", choices=["diagonal", "full", "schedule"], default="diagonal",
                         help="12 diagonal gains, full SPD K and B (42 Cholesky parameters) or K(t), B(t) (198)")
     parser.add_argument("--seeds", type=int, default=1, help="runs per method, seeds 0, 1, ...")
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS),
+                        help="methods to run; the others' curves are kept from the last run with this budget and gains")
     args = parser.parse_args()
     sc = scenario.default()
     actuator = Actuator.realistic(sc.arm)
     problem = ScheduledGains(sc.gains, sc) if args.gains == "schedule" else {"diagonal": DiagonalGains, "full": FullGains}[args.gains](sc.gains)
-    methods = {name: fn for name, fn in METHODS.items() if args.gains != "schedule" or fn is not run_random}
-    curves = {name: [fn(sc, actuator, args.budget, problem, seed) for seed in range(args.seeds)] for name, fn in methods.items()}
+    stem = "realistic_tuning" + {"diagonal": "", "full": "_full", "schedule": "_schedule"}[args.gains]
+    saved = json.loads((OUT / f"{stem}.json").read_text()) if (OUT / f"{stem}.json").exists() else {}
+    curves = saved.get("curves", {}) if (saved.get("budget_s"), saved.get("gains")) == (args.budget, args.gains) else {}
+    for key in args.methods:
+        name, fn = METHODS[key]
+        if args.gains != "schedule" or fn is not run_random:
+            curves[name] = [fn(sc, actuator, args.budget, problem, seed) for seed in range(args.seeds)]
     marks = [args.budget / 4, args.budget / 2, args.budget]
     best_at = lambda curve, mark: min([b for t, b in curve if t <= mark], default=np.inf)  # noqa: E731
-    print(f"{args.gains} gains ({problem.size} parameters), {args.seeds} seed(s); median best loss by elapsed time "
+    print(f"{args.gains} gains ({problem.size} parameters); median over seeds of the best loss by elapsed time "
           f"(budget {args.budget:g} s): " + ", ".join(f"{t:g} s" for t in marks))
     for name, runs in curves.items():
         print(f"{name:26s}" + "".join(f"{np.median([best_at(c, mark) for c in runs]):>12.4g}" for mark in marks)
               + "   per seed at the end: " + ", ".join(f"{best_at(c, args.budget):.4g}" for c in runs))
     # Time each method took to reach the best loss of the others, seed by seed.
-    for seed in range(args.seeds):
+    for seed in range(min(len(runs) for runs in curves.values())):
         for name, runs in curves.items():
             target = min(best_at(curves[other][seed], args.budget) for other in curves if other != name)
             reached = [t for t, b in runs[seed] if b <= target]
             print(f"  seed {seed}: {name} reached the others' best {target:.4g} after "
                   + (f"{reached[0]:.1f} s" if reached else "never, within the budget"))
     OUT.mkdir(exist_ok=True)
-    stem = "realistic_tuning" + {"diagonal": "", "full": "_full", "schedule": "_schedule"}[args.gains]
     (OUT / f"{stem}.json").write_text(json.dumps({"budget_s": args.budget, "gains": args.gains, "curves": curves}, indent=2) + "\n")
     plot({name: runs[0] for name, runs in curves.items()}, args.budget, OUT / f"{stem}.png",
          f"Tuning {problem.size} gain parameters on the realistic plant")

@@ -379,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--method", choices=["cmaes", "gradient"], default="cmaes",
                      help="CMA-ES on batched rollouts (default: it won every comparison in the README) or gradient descent")
     tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient) (default 100)")
-    tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 64)")
+    tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
                      help="gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
     tun.add_argument("--starts", type=int, default=None,

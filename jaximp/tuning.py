@@ -104,12 +104,21 @@ DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
 METHODS = ("cmaes", "gradient")
-# CMA-ES: candidates per generation (one batch of rollouts) and the initial step size in the
-# parameterisation's unconstrained values. On the realistic plant over 60 s (one seed), sigma 0.5
-# and 1.0 ended level (0.361 and 0.361 on 12 diagonal gains, 0.114 and 0.113 on 42 Cholesky
-# parameters) but 1.0 was ahead at 15 s (0.43 against 1.32; 0.51 against no finished generation).
-DEFAULT_POPULATION = 64
+# CMA-ES's initial step size in the parameterisation's unconstrained values. On the realistic plant
+# over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal gains, 0.114 and
+# 0.113 on 42 Cholesky parameters) but 1.0 was ahead at 15 s (0.43 against 1.32).
 DEFAULT_SIGMA = 1.0
+
+
+def default_population(n_params: int) -> int:
+    """CMA-ES's candidates per generation (one batch of rollouts) for ``n_params`` parameters.
+
+    Measured on the realistic plant over 120 s (experiments/realistic_tuning.py, final loss per
+    seed): on 12 gains a population of 64 stalled in a local minimum in 2 of 3 seeds (0.36, 1.72,
+    1.37) and 256 in 1 of 3 (0.35, 1.30, 0.52); on 42 and 198 parameters 256 left too few
+    generations (0.12, 0.10 and 3.4, against 0.090, 0.089 and 0.38, 0.41 with 64).
+    """
+    return 256 if n_params <= 24 else 64
 
 FORMAT = "jaximp-tune-state"
 FORMAT_VERSION = 3
@@ -449,8 +458,9 @@ def tune(
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
       steps: generations (CMA-ES) or update steps (gradient).
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
-      population, sigma: CMA-ES's candidates per generation (default ``DEFAULT_POPULATION``) and
-        initial step size in the unconstrained values (default ``DEFAULT_SIGMA``).
+      population, sigma: CMA-ES's candidates per generation (default
+        :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
+        the unconstrained values (default ``DEFAULT_SIGMA``).
       optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
         values) with a cosine decay to 5 % over ``steps``, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
@@ -508,9 +518,8 @@ def tune(
         if given or gains0.batch_shape:
             raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' only; CMA-ES "
                               "searches around one gains0 with population= candidates per generation")
-        population = DEFAULT_POPULATION if population is None else population
         sigma = DEFAULT_SIGMA if sigma is None else sigma
-        if not (isinstance(population, int) and population >= 2):
+        if not (population is None or (isinstance(population, int) and population >= 2)):
             raise JaximpError(f"population must be an integer >= 2, got {population!r}")
         if not (isinstance(sigma, (int, float)) and 0 < sigma < np.inf):
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
@@ -556,6 +565,8 @@ def tune(
                        min_improvement=min_improvement, progress=sys.stderr.isatty() if progress is None else progress is True,
                        report=report, save_to=save_to, save_every=save_every, fingerprint=fp)
     if method == "cmaes":
+        if population is None:
+            population = default_population(sum(np.size(a[0]) for a in jax.tree_util.tree_leaves(theta)))
         out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed)
         batch = population
     else:
