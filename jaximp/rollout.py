@@ -189,8 +189,8 @@ def rollout(
 
     T = time.shape[0]
     scheduled = isinstance(gains, GainSchedule)
-    if scheduled and gains.K.shape[0] != T:
-        raise JaximpError(f"the gain schedule has {gains.K.shape[0]} periods for a reference of {T} samples")
+    if scheduled and gains.periods != T:
+        raise JaximpError(f"the gain schedule has {gains.periods} periods for a reference of {T} samples")
 
     def body(c, inputs):
         k, ref, f, per_period = inputs
