@@ -358,6 +358,11 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
 
     evaluate = _compile.jit(evaluate)
     es = CMA(mean=np.asarray(x0, float), sigma=sigma, population_size=population, seed=seed)
+
+    def tell(xs, values):
+        # A non-finite loss (a run the objective could not score) ranks last.
+        es.tell(list(zip(xs, np.where(np.isfinite(values), values, np.finfo(float).max))))
+
     xs_all, values_all, elapsed = [], [], 0.0
     if problem.save_to is not None and problem.save_to.exists():
         data = _load_state(problem.save_to, problem.fingerprint)
@@ -367,7 +372,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
             asked = np.array([es.ask() for _ in range(population)])
             if not np.allclose(asked, xs, rtol=1e-6, atol=1e-9):
                 raise JaximpError(f"{problem.save_to} cannot be replayed by this version of cmaes; delete it to start afresh")
-            es.tell(list(zip(xs, values)))
+            tell(xs, values)
             xs_all.append(xs)
             values_all.append(values)
         elapsed = float(data["elapsed"])
@@ -377,8 +382,14 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
                                                            "values": np.array(values_all).reshape(-1, population),
                                                            "elapsed": np.array(elapsed)})
 
-    best_loss = min((float(v.min()) for v in values_all), default=np.inf)
-    since_best = 0
+    def track(best_loss, since_best, values):
+        since_best = 0 if values.min() < best_loss * (1 - problem.min_improvement) else since_best + 1
+        return min(best_loss, float(values.min())), since_best
+
+    # The best loss and the generations since it improved follow from the scores (resumed ones too).
+    best_loss, since_best = np.inf, 0
+    for values in values_all:
+        best_loss, since_best = track(best_loss, since_best, values)
     started = time.perf_counter() - elapsed
     bar = problem.bar(len(values_all))
     for k in range(len(values_all), problem.steps):
@@ -386,10 +397,8 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
             break
         xs = np.array([es.ask() for _ in range(population)])
         values = np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float)
-        # A non-finite loss (a run the objective could not score) ranks last.
-        es.tell(list(zip(xs, np.where(np.isfinite(values), values, np.finfo(float).max))))
-        since_best = 0 if values.min() < best_loss * (1 - problem.min_improvement) else since_best + 1
-        best_loss = min(best_loss, float(values.min()))
+        tell(xs, values)
+        best_loss, since_best = track(best_loss, since_best, values)
         xs_all.append(xs)
         values_all.append(values)
         elapsed = time.perf_counter() - started
