@@ -12,6 +12,7 @@ differentiates the batch for several starts at once, rematerialising each step i
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import time
 from pathlib import Path
@@ -616,6 +617,17 @@ def tune(
                       after=run(tuned), steps=steps_run, rollouts=steps_run * len(scenarios) * batch, **out)
 
 
+@functools.lru_cache(maxsize=16)
+def _evaluator(engine, config, objective: Objective, n_dev: int):
+    """:func:`evaluate`'s compiled batch of rows, kept so that calling it again (a search loop,
+    held-out checks) reuses the program; the engine is itself cached per arm, step and scene."""
+
+    def row_loss(g, row):
+        return _row_objective(engine, config, objective, row, g, checkpoint=False)
+
+    return _compile.jit(_devices.shard_batch(jax.vmap(row_loss), n_dev, (0, 0)))
+
+
 def evaluate(
     scenarios: Sequence[Scenario] | Scenario,
     gains: Gains,
@@ -654,11 +666,7 @@ def evaluate(
                                    jax.tree_util.tree_map(lambda a: np.asarray(a)[None], gains))
     n_gains = batch.batch_shape[0]
     n_dev, _, row_gains, _, inputs = _rows(n_gains, len(scenarios), row_inputs, devices, 1, dtype)
-
-    def row_loss(g, row):
-        return _row_objective(engine, config, objective, row, g, checkpoint=False)
-
-    rows = _compile.jit(_devices.shard_batch(jax.vmap(row_loss), n_dev, (0, 0)))
+    rows = _evaluator(engine, config, objective, n_dev)
     values = np.asarray(rows(jax.tree_util.tree_map(lambda a: a[row_gains], batch), inputs), float)
     values = values[:n_gains * len(scenarios)].reshape(n_gains, len(scenarios))
     return values if gains.batch_shape else values[0]
