@@ -16,7 +16,7 @@ from jaximp.errors import ArmError, JaximpError, ResultFileError, SimulationWarn
 from jaximp.ik import solve_ik
 from jaximp.kinematics import ee_jacobian, ee_pose
 from jaximp.result import Result, health_check, load_result
-from jaximp.schedule import GainSchedule
+from jaximp.schedule import ContactGains, GainSchedule
 from jaximp.scene import Wall
 from jaximp.simulate import simulate
 from jaximp.sweeping import SweepResult, load_sweep, sweep
@@ -29,6 +29,7 @@ __all__ = [
     "Actuator",
     "Arm",
     "ArmError",
+    "ContactGains",
     "GainSchedule",
     "Gains",
     "JaximpError",

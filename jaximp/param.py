@@ -15,7 +15,7 @@ import numpy as np
 
 from jaximp.control import Gains
 from jaximp.errors import JaximpError
-from jaximp.schedule import GainSchedule, smooth_basis
+from jaximp.schedule import ContactGains, GainSchedule, check_band, smooth_basis
 
 
 def _check_bounds(bounds, name):
@@ -145,6 +145,38 @@ class Cholesky:
 
     def gains(self, params: dict, F_d) -> Gains:
         return Gains(K=self._matrix(params["K"], self.K_min), B=self._matrix(params["B"], self.B_min), F_d=F_d)
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactSwitch:
+    """Free-space and in-contact gains, each in the parameterisation ``inner`` (default
+    :class:`Diagonal`: 24 parameters), blended on the measured contact force
+    (:class:`jaximp.schedule.ContactGains` with ``threshold`` and ``width``, in N). Both start
+    from the same gains.
+
+    Example:
+      >>> switch = ContactSwitch(threshold=3.0)
+      >>> g = switch.gains(switch.init(Gains(K=[100] * 6, B=[10] * 6)), F_d=np.zeros(6))
+      >>> round(float(g.free.K[0]), 3), g.threshold
+      (100.0, 3.0)
+    """
+
+    inner: object = Diagonal()
+    threshold: float = 2.0
+    width: float = 0.5
+
+    def __post_init__(self):
+        if isinstance(self.inner, (ContactSwitch, VariableImpedance)):
+            raise JaximpError("ContactSwitch's inner parameterisation gives constant gains: Diagonal, DampingRatio or Cholesky")
+        check_band(self.threshold, self.width, "ContactSwitch")
+
+    def init(self, gains: Gains) -> dict:
+        theta = self.inner.init(gains)
+        return {"free": theta, "contact": jax.tree_util.tree_map(np.copy, theta)}
+
+    def gains(self, params: dict, F_d) -> ContactGains:
+        return ContactGains(free=self.inner.gains(params["free"], F_d), contact=self.inner.gains(params["contact"], F_d),
+                            threshold=self.threshold, width=self.width)
 
 
 @dataclasses.dataclass(frozen=True)

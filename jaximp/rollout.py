@@ -26,7 +26,7 @@ from jaximp import control, kinematics, model_files, scene
 from jaximp.errors import JaximpError
 from jaximp.observation import Needs, condition_number
 from jaximp.result import Result
-from jaximp.schedule import GainSchedule
+from jaximp.schedule import ContactGains, GainSchedule
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,8 +169,9 @@ def rollout(
       engine: from :func:`jaximp.engines.make_engine` (MJX or the serial-chain fast path).
       reference: tuple ``(time (T,), position (T, 3), rotation (T, 3, 3), velocity (T, 6),
         acceleration (T, 6))``.
-      gains: unbatched :class:`jaximp.control.Gains`, or a :class:`jaximp.schedule.GainSchedule`
-        with one row per reference sample (variable impedance).
+      gains: unbatched :class:`jaximp.control.Gains`, a :class:`jaximp.schedule.GainSchedule`
+        with one row per reference sample (variable impedance), or
+        :class:`jaximp.schedule.ContactGains` (blended on the last measured contact force).
       q0, dq0: ``(nv,)`` initial state. f_ext: ``(T, 6)`` applied external wrench.
       checkpoint: rematerialise each step in reverse mode: memory of one step instead of T, and
         faster too on CPU (storing every step's intermediates costs more than recomputing them).
@@ -197,7 +198,10 @@ def rollout(
         if truncation:
             cut = k % truncation == 0
             c = jax.tree_util.tree_map(lambda x: jnp.where(cut, jax.lax.stop_gradient(x), x), c)
-        g = control.Gains(K=per_period[0], B=per_period[1], F_d=gains.F_d) if scheduled else gains
+        if scheduled:
+            g = control.Gains(K=per_period[0], B=per_period[1], F_d=gains.F_d)
+        else:
+            g = gains.blend(c.force) if isinstance(gains, ContactGains) else gains
         return step(engine, config, key, rest, g, c, (k, ref, f))
 
     if checkpoint:

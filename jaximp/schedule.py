@@ -1,5 +1,7 @@
-"""Variable impedance: diagonal gains that change over a run, sampled once per control period, and
-the stability condition a schedule must meet.
+"""Variable impedance: gains that change over a run. :class:`GainSchedule` holds diagonal gains
+sampled once per control period (with the stability condition a schedule must meet, below);
+:class:`ContactGains` switches smoothly between free-space and in-contact gains on the measured
+contact force.
 
 The condition is Kronander and Billard's ("Stability considerations for variable impedance
 control", IEEE T-RO 2016) for the target dynamics of each task axis, ``m x'' + b(t) x' + k(t) x =
@@ -110,3 +112,75 @@ def smooth_basis(periods: int, knots: int) -> np.ndarray:
     for j, offset in enumerate((-1, 0, 1, 2)):
         np.add.at(basis, (np.arange(periods), np.clip(i + offset, 0, knots - 1)), weights[:, j])
     return basis
+
+
+@pytree.register
+@dataclasses.dataclass(frozen=True)
+class ContactGains:
+    """Gains scheduled on the contact state: ``free`` while the measured contact force is small,
+    ``contact`` once it passes ``threshold``, blended smoothly in between:
+    ``g = (1 - s) free + s contact`` (K, B and F_d alike), ``s`` rising from 0 at
+    ``|f| = threshold - width`` to 1 at ``threshold + width`` along a smoothstep (C1), ``|f|`` the
+    magnitude of the measured external force (the wrench's first three entries, measured one
+    period late, as the hybrid law reads it). Away from contact the gains are exactly ``free``.
+    A blend of SPD gains is SPD for every ``s``, but switching between two stable impedances is
+    not by itself proven stable: check the run (``Result.diverged``).
+
+    Attributes:
+      free, contact: unbatched :class:`jaximp.Gains` of the same form (both diagonal or both full).
+      threshold: contact force (N) at which the blend is half way. width: half the force band
+        (N) of the blend; at most ``threshold``, so that no contact means the free gains.
+
+    Example:
+      >>> soft = ContactGains(free=Gains(K=[3e3] * 3 + [300] * 3, B=[60] * 3 + [6] * 3),
+      ...                     contact=Gains(K=[300] * 3 + [300] * 3, B=[60] * 3 + [6] * 3), threshold=2.0)
+      >>> float(soft.blend(np.zeros(6)).K[0]), float(soft.blend([0.0, 0.0, 5.0, 0, 0, 0]).K[0])
+      (3000.0, 300.0)
+    """
+
+    free: Gains
+    contact: Gains
+    threshold: float = 2.0
+    width: float = 0.5
+
+    def __post_init__(self):
+        if not all(isinstance(g, Gains) for g in (self.free, self.contact)):
+            raise JaximpError("ContactGains free and contact must be jaximp.Gains")
+        if not (pytree.is_concrete(self.free.K) and pytree.is_concrete(self.contact.K)):
+            return
+        if self.free.batch_shape or self.contact.batch_shape:
+            raise JaximpError("ContactGains takes one setting each for free and contact (unbatched Gains)")
+        if np.shape(self.free.K) != np.shape(self.contact.K) or np.shape(self.free.B) != np.shape(self.contact.B):
+            raise JaximpError("ContactGains free and contact gains must have the same form: both diagonal (6,) or "
+                              f"both full (6, 6), got K {np.shape(self.free.K)} and {np.shape(self.contact.K)}")
+        check_band(self.threshold, self.width, "ContactGains")
+
+    @property
+    def batch_shape(self) -> tuple:
+        return ()
+
+    @property
+    def F_d(self):
+        """The desired contact wrench ``(6,)``: the in-contact gains' (what objectives compare the
+        contact force with)."""
+        return self.contact.F_d
+
+    def blend(self, force) -> Gains:
+        """The gains for a measured external wrench ``force (6,)``."""
+        f = jnp.asarray(force)
+        magnitude = jnp.sqrt(jnp.sum(f[:3] ** 2) + 1e-12)  # smooth at zero force
+        u = jnp.clip((magnitude - self.threshold + self.width) / (2 * self.width), 0.0, 1.0)
+        s = u * u * (3 - 2 * u)
+        mix = lambda a, b: (1 - s) * a + s * b  # noqa: E731
+        return Gains(K=mix(self.free.K, self.contact.K), B=mix(self.free.B, self.contact.B),
+                     F_d=mix(self.free.F_d, self.contact.F_d))
+
+
+def check_band(threshold, width, owner: str) -> None:
+    """Refuse a contact blend band that is not ``0 < width <= threshold`` (forces in N)."""
+    for name, value in (("threshold", threshold), ("width", width)):
+        if not (isinstance(value, (int, float)) and 0 < value < np.inf):
+            raise JaximpError(f"{owner} {name} must be a positive force (N), got {value!r}")
+    if width > threshold:
+        raise JaximpError(f"{owner} width ({width!r} N) must be at most threshold ({threshold!r} N), so that "
+                          "no contact force means the free-space gains")

@@ -17,7 +17,7 @@ from jaximp.arm import Arm
 from jaximp.errors import JaximpError, SimulationWarning
 from jaximp.ik import solve_ik
 from jaximp.result import ILL_CONDITIONED, Result, ill_conditioned_windows
-from jaximp.schedule import GainSchedule
+from jaximp.schedule import ContactGains, GainSchedule
 from jaximp.trajectory import Reference
 
 
@@ -145,7 +145,8 @@ def simulate(
       arm: from :func:`jaximp.load_arm`.
       reference: from :mod:`jaximp.trajectory` (``T`` samples at step ``dt``).
       gains: :class:`jaximp.Gains` (unbatched; use :func:`jaximp.sweep` for many settings), or a
-        :class:`jaximp.schedule.GainSchedule` of ``T`` rows (variable impedance).
+        :class:`jaximp.schedule.GainSchedule` of ``T`` rows (variable impedance), or
+        :class:`jaximp.schedule.ContactGains` (free-space and in-contact gains).
       q0: ``(nv,)`` initial joints; default: inverse kinematics of the first reference pose.
       dq0: ``(nv,)`` initial joint velocities (default zero).
       law: ``"jt"``, ``"full"`` (impedance), ``"hybrid"`` (force control on some axes) or
@@ -182,15 +183,18 @@ def simulate(
     """
     config = make_config(law=law, actuator=actuator, scene_=scene, law_config=law_config, max_speed=max_speed, engine=engine,
                          substeps=substeps)
-    if not isinstance(gains, (control.Gains, GainSchedule)):
-        raise JaximpError(f"gains must be a jaximp.Gains or a jaximp.schedule.GainSchedule, got {type(gains).__name__}")
+    if not isinstance(gains, (control.Gains, GainSchedule, ContactGains)):
+        raise JaximpError("gains must be a jaximp.Gains, a jaximp.schedule.GainSchedule or a jaximp.schedule.ContactGains, "
+                          f"got {type(gains).__name__}")
     if isinstance(gains, control.Gains) and gains.batch_shape and not _traced(gains.K):
         raise JaximpError(f"simulate takes one gain setting; these gains have batch shape {gains.batch_shape}: use jaximp.sweep")
     ref, q0, dq0, f_ext, dt = prepare_inputs(arm, reference, q0, dq0, f_ext, dt)
     fn = _compiled(arm, dt, config, bool(jax.config.jax_enable_x64), checkpoint)
     # A servo-driven arm's joint damping is part of its servos, which the admittance law drives.
-    if not (config.law.compensate_friction or arm.servo_driven or _traced(gains.B) or _traced(q0)):
-        _warn_joint_damping(arm, gains.at(0) if isinstance(gains, GainSchedule) else gains, np.asarray(q0))
+    # The gains at the start: a schedule's first row, contact gains' free-space ones.
+    first = gains.at(0) if isinstance(gains, GainSchedule) else gains.free if isinstance(gains, ContactGains) else gains
+    if not (config.law.compensate_friction or arm.servo_driven or _traced(first.B) or _traced(q0)):
+        _warn_joint_damping(arm, first, np.asarray(q0))
     traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
     if traced and not _compile.inside() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):
         warnings.warn(

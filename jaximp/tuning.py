@@ -35,7 +35,7 @@ from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
-from jaximp.schedule import GainSchedule
+from jaximp.schedule import ContactGains, GainSchedule
 from jaximp.arm import payload_template, with_payload
 from jaximp.engines import make_engine, with_model_params
 from jaximp.scene import stack_walls
@@ -55,7 +55,8 @@ class TuneResult:
         ``loss_history_all``.
       grad_norm_history: ``(steps,)`` global gradient norm per step (best start); None for CMA-ES.
       K_history, B_history: ``(steps, 6)`` diagonals of the gains behind ``loss_history`` (of a
-        :class:`jaximp.schedule.GainSchedule`, their means over the run).
+        :class:`jaximp.schedule.GainSchedule`, their means over the run; of
+        :class:`jaximp.schedule.ContactGains`, the free-space gains').
       before, after: results of the first scenario with the initial and the tuned gains.
       steps: steps (generations) run; rollouts: rollouts run (steps x scenarios x starts or
         population).
@@ -94,13 +95,13 @@ _MIN_ROWS_PER_DEVICE = 64
 _STAGED_FROM_ROWS = 48
 # A step whose loss exceeds this many times the start's best is undone (see tune).
 REJECT_RATIO = 1.5
-# The default optimiser's initial learning rate: on the realistic plant (experiments/realistic_tuning.py)
-# 0.05 had reached a loss of 12.6 after 60 s, 0.5 reached 1.05 in 25 steps, 1.0 and 2.0 overshot into
-# unstable settings (undone, but slower).
+# The default optimiser's initial learning rate: on the realistic plant (the default problem of
+# benchmarks/tuning.py) 0.05 had reached a loss of 12.6 after 60 s, 0.5 reached 1.05 in 25 steps, 1.0
+# and 2.0 overshot into unstable settings (undone, but slower).
 DEFAULT_LR = 0.5
 # Default starts from one gains0, and their spread in the unconstrained parameters: on the realistic
 # plant 8 starts took 0.8 s a step against 0.7 s for one, and reached a loss of 0.67 where single
-# starts ended between 1.05 and 12 (experiments/realistic_tuning.py).
+# starts ended between 1.05 and 12 (the default problem of benchmarks/tuning.py).
 DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
@@ -114,8 +115,8 @@ DEFAULT_SIGMA = 1.0
 def default_population(n_params: int) -> int:
     """CMA-ES's candidates per generation (one batch of rollouts) for ``n_params`` parameters.
 
-    Measured on the realistic plant over 120 s (experiments/realistic_tuning.py, final loss per
-    seed): on 12 gains a population of 64 stalled in a local minimum in 2 of 3 seeds (0.36, 1.72,
+    Measured on the realistic plant over 120 s (the default problem of benchmarks/tuning.py, final
+    loss per seed): on 12 gains a population of 64 stalled in a local minimum in 2 of 3 seeds (0.36, 1.72,
     1.37) and 256 in 1 of 3 (0.35, 1.30, 0.52); on 42 and 198 parameters 256 left too few
     generations (0.12, 0.10 and 3.4, against 0.090, 0.089 and 0.38, 0.41 with 64).
     """
@@ -285,12 +286,23 @@ class _Problem:
         return bool(self.patience) and since_best >= self.patience
 
 
-def _diag(gains, a):
-    """The diagonal of a gain ``(..., 6)``; of a schedule, its mean over the run."""
-    a = np.asarray(a)
+def _diagonals(gains):
+    """``(K, B)`` diagonals ``(..., 6)``: of a schedule their means over the run, of contact
+    gains the free-space gains'."""
+    gains = gains.free if isinstance(gains, ContactGains) else gains
+    K, B = np.asarray(gains.K), np.asarray(gains.B)
     if isinstance(gains, GainSchedule):
-        return a.mean(axis=-2)
-    return np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a
+        return K.mean(axis=-2), B.mean(axis=-2)
+    diagonal = lambda a: np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
+    return diagonal(K), diagonal(B)
+
+
+def _checked(gains):
+    """The gains rebuilt through their constructors, which validate them."""
+    if isinstance(gains, ContactGains):
+        return ContactGains(free=_checked(gains.free), contact=_checked(gains.contact), threshold=float(gains.threshold),
+                            width=float(gains.width))
+    return type(gains)(K=gains.K, B=gains.B, F_d=gains.F_d)
 
 
 def _descend(problem: _Problem, theta, optimizer, starts: int):
@@ -353,8 +365,9 @@ def _descend(problem: _Problem, theta, optimizer, starts: int):
         run.best_loss = np.minimum(run.best_loss, loss)
         run.losses.append(loss)
         run.norms.append(norm)
-        run.Ks.append(_diag(gains_now, gains_now.K))
-        run.Bs.append(_diag(gains_now, gains_now.B))
+        K_now, B_now = _diagonals(gains_now)
+        run.Ks.append(K_now)
+        run.Bs.append(B_now)
         run.elapsed = time.perf_counter() - started
         if problem.save_to is not None and (k + 1) % problem.save_every == 0:
             run.save(problem.save_to, problem.fingerprint)
@@ -444,10 +457,11 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
     leader = np.argmin(losses, axis=1)
     gen_best = candidates[np.arange(len(leader)), leader]
     gains = jax.vmap(lambda x: problem.param.gains(unravel(x), problem.F_d))(jnp.asarray(gen_best, problem.dtype))
+    K_history, B_history = _diagonals(gains)
     winner = np.unravel_index(np.argmin(losses), losses.shape)
     params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(candidates[winner], problem.dtype)))
     return dict(winner=0, params=params, loss_history=losses[np.arange(len(leader)), leader], loss_history_all=losses,
-                grad_norm_history=None, K_history=_diag(gains, gains.K), B_history=_diag(gains, gains.B), nonfinite_gradients=0,
+                grad_norm_history=None, K_history=K_history, B_history=B_history, nonfinite_gradients=0,
                 rejected_steps=0, wall_time=elapsed)
 
 
@@ -480,9 +494,10 @@ def tune(
 ) -> TuneResult:
     """Tune impedance gains through the rollout, by CMA-ES (default) or by gradient descent.
 
-    The default is the method that won in every comparison we ran under equal wall-clock budgets
-    (README, "Tuning on the realistic plant"): CMA-ES through batched rollouts reached lower
-    losses sooner than gradient descent, on 12 and on 42 parameters.
+    The default is the method that measured best under equal wall-clock budgets (README,
+    "Tuning benchmark"): CMA-ES through batched rollouts was level with gradient descent on 12
+    gains (within 3 % on four of five problems, ahead by 10 % on the fifth) and lower on five of
+    six problems with 42 or 198 parameters, and it starts sooner (less to compile).
 
     Args:
       scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
@@ -608,7 +623,7 @@ def tune(
         batch = starts
     winner = out.pop("winner")
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))
-    tuned = type(tuned)(K=tuned.K, B=tuned.B, F_d=tuned.F_d)  # validate the final gains
+    tuned = _checked(tuned)
     first = scenarios[0]
     first_arm = with_payload(first.arm, first.payload) if first.payload > 0 else first.arm
     run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine, substeps=substeps).numpy()  # noqa: E731

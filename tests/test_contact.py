@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import jaximp
-from jaximp import JaximpError, engines, metrics, rollout, scenario, scene
+from jaximp import JaximpError, engines, metrics, param, rollout, scenario, scene
+from jaximp.objectives import Objective
 from jaximp.simulate import make_config, prepare_inputs
 
 
@@ -333,3 +334,71 @@ def test_force_laws_sweep_over_their_set_points(arm, law):
     assert forces[0] < forces[1] < forces[2], forces
     alone = jaximp.simulate(arm, sc.reference, jaximp.Gains(K=sc.gains.K, B=sc.gains.B, F_d=F_d[2]), q0=q0, scene=sc.wall, law=law)
     np.testing.assert_allclose(np.asarray(res.trajectories.F_ext)[2], np.asarray(alone.F_ext), atol=0.05)
+
+
+def _hold_on_lowered_table(arm, seconds):
+    """The wall scene with the table 1 mm below the held start pose, pressing down: the contact
+    starts mid-way. ``(scenario, wall, reference, q0)``."""
+    sc = scenario.wall(arm, duration=0.1, settle=0.0)
+    wall = jaximp.Wall(point=np.subtract(sc.wall.point, (0, 0, 0.001)), normal=sc.wall.normal)
+    hold = jaximp.hold((np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0])), seconds, 1e-3)
+    return sc, wall, hold, start_pose(arm, sc)
+
+
+def test_contact_gains_switch_on_the_measured_contact_force(arm):
+    """ContactGains run as their free gains until the measured force reaches the blend band, and
+    differently from then on; equal free and contact gains run as those gains."""
+    sc, wall, hold, q0 = _hold_on_lowered_table(arm, 0.15)
+    soft = jaximp.Gains(K=np.asarray(sc.gains.K) * 0.2, B=sc.gains.B, F_d=sc.gains.F_d)
+    run = lambda g: jaximp.simulate(arm, hold, g, q0=q0, scene=wall)  # noqa: E731
+    fixed = run(sc.gains)
+    same = run(jaximp.ContactGains(free=sc.gains, contact=sc.gains))
+    np.testing.assert_allclose(np.asarray(same.q), np.asarray(fixed.q), atol=1e-6)
+    switched = run(jaximp.ContactGains(free=sc.gains, contact=soft, threshold=2.0, width=1.0))
+    # The law reads the force one period late: step k + 1 is the first with other gains.
+    force = np.linalg.norm(np.asarray(fixed.F_ext)[:, :3], axis=1)
+    k = int(np.argmax(force > 1.0))
+    assert 0 < k < len(force) - 10
+    np.testing.assert_allclose(np.asarray(switched.q)[: k + 2], np.asarray(fixed.q)[: k + 2], atol=1e-6)
+    assert np.abs(np.asarray(switched.q)[-1] - np.asarray(fixed.q)[-1]).max() > 1e-5
+
+
+def test_contact_gains_gradient_matches_finite_differences(arm, x64):
+    """d(normal-force error)/d(free K scale, contact K scale) against central differences."""
+    sc, wall, hold, q0 = _hold_on_lowered_table(arm, 0.12)
+    config = make_config(scene_=wall, actuator=jaximp.Actuator(saturation="smooth"))
+    ref, q0, dq0, f_ext, dt = prepare_inputs(arm, hold, q0, None, None, None)
+    engine = engines.make_engine(arm, dt, wall)
+
+    def loss(p):
+        scaled = lambda s: jaximp.Gains(K=sc.gains.K * s, B=sc.gains.B, F_d=sc.gains.F_d)  # noqa: E731
+        gains = jaximp.ContactGains(free=scaled(p[0]), contact=scaled(p[1]), threshold=2.0, width=1.0)
+        return metrics.contact_force_rms_error(rollout.rollout(engine, config, ref, gains, q0, dq0, f_ext), gains.F_d)
+
+    p = jnp.array([1.0, 0.5])
+    grad = jax.jit(jax.grad(loss))(p)
+    value = jax.jit(loss)
+    for i in range(2):
+        e = np.zeros(2)
+        e[i] = 1e-5
+        np.testing.assert_allclose(grad[i], (value(p + e) - value(p - e)) / 2e-5, rtol=1e-4)
+    assert np.all(np.abs(grad) > 0)
+
+
+def test_tune_finds_contact_gains_and_refuses_bad_ones(arm):
+    sc, wall, hold, q0 = _hold_on_lowered_table(arm, 0.1)
+    task = scenario.Scenario(arm, hold, sc.gains, wall, q0=q0)
+    switch = param.ContactSwitch(threshold=2.0, width=1.0)
+    result = jaximp.tune(task, sc.gains, param=switch, steps=2, population=8,
+                         objective=Objective(position=1.0, contact_force=1.0))
+    assert isinstance(result.gains, jaximp.ContactGains) and result.K_history.shape == (2, 6)
+    assert not np.allclose(result.gains.free.K, result.gains.contact.K)
+    full = jaximp.Gains(K=np.diag(np.asarray(sc.gains.K, float)), B=np.diag(np.asarray(sc.gains.B, float)))
+    with pytest.raises(JaximpError, match="same form"):
+        jaximp.ContactGains(free=sc.gains, contact=full)
+    with pytest.raises(JaximpError, match="width .* must be at most threshold"):
+        jaximp.ContactGains(free=sc.gains, contact=sc.gains, threshold=1.0, width=2.0)
+    with pytest.raises(JaximpError, match="threshold must be a positive force"):
+        param.ContactSwitch(threshold=0.0)
+    with pytest.raises(JaximpError, match="inner parameterisation gives constant gains"):
+        param.ContactSwitch(inner=switch)
