@@ -1,0 +1,222 @@
+"""`jaximp.tune`'s two methods against random search, each under the same wall-clock budget
+(compilation included), on the same problems and losses, for several seeds.
+
+  python -m benchmarks.tuning [--problems default free_space ...] [--gains diagonal full schedule]
+                              [--budget 60] [--seeds 2] [--methods cmaes gradient random]
+
+Problems, all on `Actuator.realistic` (the PUMA 560):
+- ``default``: the default 5 s move; loss = RMS position error (mm) + RMS orientation error (deg)
+  + 10 x the torque-limit penalty; diagonal box K in [1, 1e5], B in [0.01, 1e4];
+- the tasks of `jaximp.tasks` (``free_space``, ``contact``, ``collision``, ``payload``): their
+  training draws (4, 1 s moves), objectives and boxes; the loss is the mean over the draws.
+Parameterisations, each starting from the original's gains:
+- ``diagonal`` (12 parameters, `param.Diagonal` in the problem's box); random search by
+  Latin-hypercube batches of 256 in the same box;
+- ``full`` (42, SPD K and B through their Cholesky factors, `param.Cholesky`); random search by
+  batches of 256 normal draws (standard deviation 0.5) around the initial factors;
+- ``schedule`` (198, K(t) and B(t) on 16 knots, `param.VariableImpedance`, stable by construction;
+  inertia bound 1.5 x the largest task-space inertia along the first scenario's run with the
+  initial gains, alpha = B0 / (2 m) per axis);
+- ``contact`` (24, free-space and in-contact diagonal gains in the problem's box, blended on the
+  measured contact force between 1 and 3 N, `param.ContactSwitch`), for the problems with contact.
+The last two get no random search (`evaluate` takes constant gains).
+Methods: `jaximp.tune` with its defaults (CMA-ES), `jaximp.tune(method="gradient")` with its
+defaults, and random search, all scoring through jaximp's batched rollouts (`tune`'s rows;
+random search through `jaximp.evaluate`).
+
+Prints, per problem and parameterisation, the median over seeds of the best loss at a quarter,
+half and all of the budget, and per seed when each method reached the best loss of the
+derivative-free ones. Writes benchmarks/results/tuning.json (best loss against elapsed time, per
+problem, parameterisation, method and seed; a rerun replaces only what it ran) and tuning.png.
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", 2)
+
+import numpy as np  # noqa: E402
+from jax.flatten_util import ravel_pytree  # noqa: E402
+
+import jaximp  # noqa: E402
+from jaximp import Actuator, param, sampling, scenario, tasks  # noqa: E402
+from jaximp.objectives import Objective  # noqa: E402
+
+OUT = Path(__file__).parent / "results"
+BATCH = 256
+DERIVATIVE_FREE = ("cmaes", "random")
+LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "random": "random search"}
+SIZES = {"diagonal": 12, "full": 42, "schedule": 198, "contact": 24}
+
+
+class Budget(Exception):
+    pass
+
+
+class Problem:
+    """Scenarios, objective, plant and diagonal box of one tuning problem."""
+
+    def __init__(self, name):
+        self.name = name
+        if name == "default":
+            sc = scenario.default()
+            self.scenarios, self.gains0 = [sc], sc.gains
+            self.objective = Objective(position=1.0, orientation=1.0, torque_limit=10.0)
+            self.actuator = Actuator.realistic(sc.arm)
+            self.box = param.Diagonal(K_bounds=(1.0, 1e5), B_bounds=(0.01, 1e4))
+        else:
+            task = tasks.TASKS[name](draws=4, held_out=1)
+            self.scenarios, self.gains0 = list(task.train), task.gains
+            self.objective, self.actuator, self.box = task.objective, task.actuator, task.param
+
+    def loss(self, gains):
+        """Mean loss over the scenarios of each of a batch of constant gains, ``(G,)``."""
+        return jaximp.evaluate(self.scenarios, gains, objective=self.objective, actuator=self.actuator).mean(axis=1)
+
+
+def search_space(problem, kind):
+    """``(param, random(seed) -> batch of BATCH Gains or None)`` for a parameterisation."""
+    if kind == "diagonal":
+        box = problem.box
+        F_d = np.tile(np.asarray(problem.gains0.F_d, float), (BATCH, 1))
+        return box, lambda seed: sampling.latin_hypercube(BATCH, box.K_bounds, box.B_bounds, seed=seed, F_d=F_d)
+    if kind == "full":
+        p = param.Cholesky()
+        x0, unravel = ravel_pytree(p.init(problem.gains0))
+        to_gains = jax.jit(jax.vmap(lambda x: p.gains(unravel(x), problem.gains0.F_d)))
+
+        def random(seed):
+            g = to_gains(np.asarray(x0 + 0.5 * np.random.default_rng(seed).normal(size=(BATCH, x0.size)), np.float32))
+            return jaximp.Gains(K=np.asarray(g.K, float), B=np.asarray(g.B, float), F_d=np.asarray(g.F_d, float))
+
+        return p, random
+    if kind == "contact":
+        return param.ContactSwitch(inner=problem.box, threshold=2.0, width=1.0), None
+    sc = problem.scenarios[0]
+    run = jaximp.simulate(sc.arm, sc.reference, problem.gains0, q0=sc.q0, f_ext=sc.f_ext, scene=sc.wall,
+                          actuator=problem.actuator)
+    q = np.asarray(run.q)
+    mass = 1.5 * np.max([param.task_mass(sc.arm, qi) for qi in q[:: max(len(q) // 20, 1)]], axis=0)
+    B0 = np.asarray(problem.gains0.B)
+    alpha = 0.5 * (np.diagonal(B0) if B0.ndim == 2 else B0) / mass
+    return param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=16), None
+
+
+def run_tune(problem, space, budget, seed, method):
+    curve, start = [], time.perf_counter()
+
+    def progress(step, steps, best):
+        curve.append((time.perf_counter() - start, float(best)))
+        if curve[-1][0] > budget:
+            raise Budget
+
+    try:
+        jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
+                    actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
+    except Budget:
+        pass
+    return curve
+
+
+def run_random(problem, space, budget, seed):
+    curve, start, best, seed = [], time.perf_counter(), np.inf, 1000 * seed
+    while time.perf_counter() - start < budget:
+        best = min(best, float(np.min(problem.loss(space[1](seed)))))
+        curve.append((time.perf_counter() - start, best))
+        seed += 1
+    return curve
+
+
+def best_at(curve, t):
+    return min([b for s, b in curve if s <= t], default=np.inf)
+
+
+def reached(curve, target):
+    """When a curve first got to ``target`` (s), or None."""
+    return next((s for s, b in curve if b <= target), None)
+
+
+def report(key, budget, runs):
+    """Print one problem's table: median best loss by elapsed time, then per seed who reached the
+    derivative-free methods' best loss when."""
+    marks = [budget / 4, budget / 2, budget]
+    print(f"\n{key} (budget {budget:g} s); median over seeds of the best loss at " + ", ".join(f"{t:g} s" for t in marks))
+    for method, curves in runs.items():
+        print(f"  {LABELS[method]:26s}" + "".join(f"{np.median([best_at(c, t) for c in curves]):>11.4g}" for t in marks)
+              + "   per seed: " + ", ".join(f"{best_at(c, budget):.4g}" for c in curves))
+    free = [m for m in DERIVATIVE_FREE if m in runs]
+    for seed in range(min(len(c) for c in runs.values())):
+        target = min(best_at(runs[m][seed], budget) for m in free) if free else None
+        if target is None:
+            continue
+        times = {m: reached(c[seed], target) for m, c in runs.items()}
+        print(f"  seed {seed}: best derivative-free loss {target:.4g}, reached after "
+              + ", ".join(f"{m} {'never' if t is None else f'{t:.1f} s'}" for m, t in times.items()))
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--problems", nargs="+", choices=["default", *tasks.TASKS], default=["default", *tasks.TASKS])
+    parser.add_argument("--gains", nargs="+", choices=list(SIZES), default=["diagonal"])
+    parser.add_argument("--budget", type=float, default=60.0, help="seconds per method and seed, compilation included")
+    parser.add_argument("--seeds", type=int, default=2, help="runs per method: seeds 0, 1, ...")
+    parser.add_argument("--methods", nargs="+", choices=list(LABELS), default=list(LABELS))
+    args = parser.parse_args()
+    path = OUT / "tuning.json"
+    saved = json.loads(path.read_text()) if path.exists() else {}
+    for name in args.problems:
+        problem = Problem(name)
+        for kind in args.gains:
+            space = search_space(problem, kind)
+            key = f"{name}, {kind} ({SIZES[kind]} parameters)"
+            runs = {}
+            for method in args.methods:
+                if method == "random" and space[1] is None:
+                    continue
+                runs[method] = []
+                for seed in range(args.seeds):
+                    jax.clear_caches()  # every run pays its own compilation, as a fresh process would
+                    runs[method].append(run_random(problem, space, args.budget, seed) if method == "random" else
+                                        run_tune(problem, space, args.budget, seed, method))
+            saved[key] = {"budget_s": args.budget, "runs": {**saved.get(key, {}).get("runs", {}), **runs}
+                          if saved.get(key, {}).get("budget_s") == args.budget else runs}
+            report(key, args.budget, saved[key]["runs"])
+            OUT.mkdir(exist_ok=True)
+            path.write_text(json.dumps(saved, indent=1) + "\n")
+    plot(saved, OUT / "tuning.png")
+
+
+def plot(saved, path):
+    """Best loss against elapsed time, one panel per problem, one line per method and seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(saved)
+    cols = min(n, 3)
+    fig, axes = plt.subplots(-(-n // cols), cols, figsize=(4.5 * cols, 3.4 * -(-n // cols)), squeeze=False)
+    for ax, (key, entry) in zip(axes.flat, saved.items()):
+        for i, (method, curves) in enumerate(entry["runs"].items()):
+            for seed, curve in enumerate(curves):
+                if curve:
+                    t, best = np.array(curve).T
+                    ax.step(t, best, where="post", color=f"C{i}", alpha=1.0 if seed == 0 else 0.5,
+                            label=LABELS[method] if seed == 0 else None)
+        ax.set(xlabel="elapsed time, compilation included (s)", ylabel="best loss", yscale="log",
+               xlim=(0, entry["budget_s"]), title=key)
+        ax.title.set_fontsize(9)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
