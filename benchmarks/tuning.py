@@ -101,8 +101,7 @@ def search_space(problem, kind):
                           actuator=problem.actuator)
     q = np.asarray(run.q)
     mass = 1.5 * np.max([param.task_mass(sc.arm, qi) for qi in q[:: max(len(q) // 20, 1)]], axis=0)
-    B0 = np.asarray(problem.gains0.B)
-    alpha = 0.5 * (np.diagonal(B0) if B0.ndim == 2 else B0) / mass
+    alpha = 0.5 * np.diagonal(np.asarray(problem.gains0.matrices()[1])) / mass
     return param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=16), None
 
 
