@@ -27,7 +27,8 @@ random search through `jaximp.evaluate`).
 Prints, per problem and parameterisation, the median over seeds of the best loss at a quarter,
 half and all of the budget, and per seed when each method reached the best loss of the
 derivative-free ones. Writes benchmarks/results/tuning.json (best loss against elapsed time, per
-problem, parameterisation, method and seed; a rerun replaces only what it ran) and tuning.png.
+problem, parameterisation, budget, method and seed; a rerun replaces only what it ran) and
+tuning.png.
 """
 
 import argparse
@@ -171,7 +172,7 @@ def main():
         problem = Problem(name)
         for kind in args.gains:
             space = search_space(problem, kind)
-            key = f"{name}, {kind} ({SIZES[kind]} parameters)"
+            key = f"{name}, {kind} ({SIZES[kind]} parameters), {args.budget:g} s"
             runs = {}
             for method in args.methods:
                 if method == "random" and space[1] is None:
@@ -181,8 +182,7 @@ def main():
                     jax.clear_caches()  # every run pays its own compilation, as a fresh process would
                     runs[method].append(run_random(problem, space, args.budget, seed) if method == "random" else
                                         run_tune(problem, space, args.budget, seed, method))
-            saved[key] = {"budget_s": args.budget, "runs": {**saved.get(key, {}).get("runs", {}), **runs}
-                          if saved.get(key, {}).get("budget_s") == args.budget else runs}
+            saved[key] = {"budget_s": args.budget, "runs": {**saved.get(key, {}).get("runs", {}), **runs}}
             report(key, args.budget, saved[key]["runs"])
             OUT.mkdir(exist_ok=True)
             path.write_text(json.dumps(saved, indent=1) + "\n")
