@@ -51,7 +51,7 @@ OUT = Path(__file__).parent / "results"
 BATCH = 256
 DERIVATIVE_FREE = ("cmaes", "random")
 LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "random": "random search"}
-SIZES = {"diagonal": 12, "full": 42, "schedule": 198, "contact": 24}
+KINDS = ("diagonal", "full", "schedule", "contact")
 
 
 class Budget(Exception):
@@ -161,7 +161,7 @@ def report(key, budget, runs):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--problems", nargs="+", choices=["default", *tasks.TASKS], default=["default", *tasks.TASKS])
-    parser.add_argument("--gains", nargs="+", choices=list(SIZES), default=["diagonal"])
+    parser.add_argument("--gains", nargs="+", choices=KINDS, default=["diagonal"])
     parser.add_argument("--budget", type=float, default=60.0, help="seconds per method and seed, compilation included")
     parser.add_argument("--seeds", type=int, default=2, help="runs per method: seeds 0, 1, ...")
     parser.add_argument("--methods", nargs="+", choices=list(LABELS), default=list(LABELS))
@@ -172,7 +172,8 @@ def main():
         problem = Problem(name)
         for kind in args.gains:
             space = search_space(problem, kind)
-            key = f"{name}, {kind} ({SIZES[kind]} parameters), {args.budget:g} s"
+            size = ravel_pytree(space[0].init(problem.gains0))[0].size
+            key = f"{name}, {kind} ({size} parameters), {args.budget:g} s"
             runs = {}
             for method in args.methods:
                 if method == "random" and space[1] is None:
