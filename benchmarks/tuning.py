@@ -54,10 +54,6 @@ LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient"
 KINDS = ("diagonal", "full", "schedule", "contact")
 
 
-class Budget(Exception):
-    pass
-
-
 class Problem:
     """Scenarios, objective, plant and diagonal box of one tuning problem."""
 
@@ -111,14 +107,9 @@ def run_tune(problem, space, budget, seed, method):
 
     def progress(step, steps, best):
         curve.append((time.perf_counter() - start, float(best)))
-        if curve[-1][0] > budget:
-            raise Budget
 
-    try:
-        jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
-                    actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
-    except Budget:
-        pass
+    jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
+                time_budget=budget, actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
     return curve
 
 

@@ -12,7 +12,6 @@ Writes experiments/results/task_library.json and task_library.png (the profiles)
 
 import argparse
 import json
-import tempfile
 import time
 from pathlib import Path
 
@@ -26,31 +25,6 @@ from jaximp import tasks  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 NAMES = [f"K{i}" for i in range(6)] + [f"B{i}" for i in range(6)]
-
-
-class Budget(Exception):
-    pass
-
-
-def tune_for(task, method, budget, seed):
-    """``task.tune`` stopped after ``budget`` s (compilation included): the run is saved every
-    step, so calling it again for the steps done returns its result."""
-    start, done = time.perf_counter(), [0]
-
-    def progress(step, steps, best):
-        done[0] = step
-        if time.perf_counter() - start > budget:
-            raise Budget
-
-    with tempfile.TemporaryDirectory() as tmp:
-        state = Path(tmp) / "run.npz"
-        try:
-            task.tune(method=method, steps=100_000, progress=progress, save_to=state, save_every=1, seed=seed)
-        except Budget:
-            pass
-        elapsed = time.perf_counter() - start
-        result = task.tune(method=method, steps=max(done[0], 1), progress=False, save_to=state, save_every=1, seed=seed)
-    return result, elapsed
 
 
 def main():
@@ -67,7 +41,9 @@ def main():
         task = tasks.TASKS[name](draws=args.draws, held_out=args.held_out, seed=args.seed)
         start_train, start_test = task.evaluate(task.gains, held_out=False).mean(), task.evaluate(task.gains).mean()
         for method in args.methods:
-            result, elapsed = tune_for(task, method, args.budget, args.seed)
+            start = time.perf_counter()
+            result = task.tune(method=method, steps=100_000, time_budget=args.budget, progress=False, seed=args.seed)
+            elapsed = time.perf_counter() - start
             row = dict(task=name, method=method, budget_s=args.budget, steps=int(result.steps), elapsed_s=elapsed,
                        start_train=float(start_train), start_held_out=float(start_test),
                        tuned_train=float(task.evaluate(result.gains, held_out=False).mean()),

@@ -226,7 +226,8 @@ def _tune(args) -> int:
     elif args.resume and not state.exists():
         raise JaximpError(f"--resume: no saved run at {state}")
     result = tune(scenarios, gains0, method=args.method, objective=objective, steps=args.steps, optimizer=optimizer,
-                  law=args.law, param=box, actuator=actuator, patience=args.patience, progress=True, save_to=state,
+                  law=args.law, param=box, actuator=actuator, patience=args.patience, time_budget=args.time_budget,
+                  progress=True, save_to=state,
                   substeps=args.substeps, starts=args.starts, population=args.population)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
@@ -415,6 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--K-max", type=float, default=None, help="largest stiffness allowed (default 1e4)")
     tun.add_argument("--B-max", type=float, default=None, help="largest damping allowed (default 1e3)")
     tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")
+    tun.add_argument("--time-budget", type=float, default=None,
+                     help="stop after this many seconds of tuning, compilation included (with a large --steps)")
     tun.add_argument("--resume", action="store_true",
                      help="continue an interrupted run from OUT/tune_state.npz (saved every 10 steps)")
     tun.add_argument("--orientation-weight", type=float, default=None,

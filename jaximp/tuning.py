@@ -268,6 +268,7 @@ class _Problem:
     dtype: object
     devices: int | None
     steps: int
+    time_budget: float | None
     patience: int | None
     min_improvement: float
     progress: bool
@@ -282,8 +283,11 @@ class _Problem:
     def bar(self, done: int):
         return tqdm(total=self.steps, initial=done, desc="tune", unit="step", disable=not self.progress, file=sys.stderr)
 
-    def stalled(self, since_best: int) -> bool:
-        return bool(self.patience) and since_best >= self.patience
+    def done(self, since_best: int, elapsed: float) -> bool:
+        """Whether to stop before the next step: no improvement for ``patience`` steps, or the
+        time budget spent."""
+        stalled = bool(self.patience) and since_best >= self.patience
+        return stalled or (self.time_budget is not None and elapsed >= self.time_budget)
 
 
 def _diagonals(gains):
@@ -339,7 +343,7 @@ def _descend(problem: _Problem, theta, optimizer, starts: int):
     started = time.perf_counter() - run.elapsed
     bar = problem.bar(len(run.losses))
     for k in range(len(run.losses), problem.steps):
-        if problem.stalled(run.since_best):
+        if problem.done(run.since_best, run.elapsed):
             break
         current = run.theta
         gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
@@ -435,7 +439,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
     started = time.perf_counter() - elapsed
     bar = problem.bar(len(values_all))
     for k in range(len(values_all), problem.steps):
-        if problem.stalled(since_best):
+        if problem.done(since_best, elapsed):
             break
         xs = np.array([es.ask() for _ in range(population)])
         values = np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float)
@@ -472,6 +476,7 @@ def tune(
     method: str = "cmaes",
     objective: Objective = Objective(),
     steps: int = 100,
+    time_budget: float | None = None,
     param=None,
     population: int | None = None,
     sigma: float | None = None,
@@ -510,6 +515,10 @@ def tune(
         derivatives; ``"gradient"``: multi-start gradient descent through the rollout.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
       steps: generations (CMA-ES) or update steps (gradient).
+      time_budget: stop after the step during which this many seconds of tuning had passed
+        (compilation included; a resumed run counts its earlier time), or at ``steps``, whichever
+        comes first. The default optimiser's schedule still spans ``steps``, so give a large
+        ``steps`` with a budget. The before/after runs of the result come after it.
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
@@ -542,11 +551,12 @@ def tune(
       a :class:`TuneResult`.
 
     Example:
-      >>> from jaximp import param, scenario
+      >>> from jaximp import Actuator, param, scenario
       >>> from jaximp.objectives import Objective
       >>> sc = scenario.default()
-      >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, torque_limit=10.0), steps=100,
-      ...               param=param.Diagonal(K_bounds=(1, 1e4), B_bounds=(0.01, 1e3)))   # doctest: +SKIP
+      >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, orientation=1.0, torque_limit=10.0),
+      ...               actuator=Actuator.realistic(sc.arm), steps=10_000, time_budget=60,
+      ...               param=param.Diagonal(K_bounds=(1, 1e5), B_bounds=(0.01, 1e4)))   # doctest: +SKIP
     """
     scenarios = _scenario_list(scenarios, "tune")
     if method not in METHODS:
@@ -557,6 +567,9 @@ def tune(
         raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
     if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
+    if not (time_budget is None or (isinstance(time_budget, (int, float)) and not isinstance(time_budget, bool)
+                                    and 0 < time_budget < np.inf)):
+        raise JaximpError(f"time_budget must be a positive number of seconds, got {time_budget!r}")
     if not (isinstance(save_every, int) and save_every >= 1):
         raise JaximpError(f"save_every must be a positive integer, got {save_every!r}")
     if save_to is not None and Path(save_to).suffix != ".npz":
@@ -604,9 +617,9 @@ def tune(
         fp = fingerprint(arm, options, inputs)
     report = progress if callable(progress) else (lambda step, total, best: None)
     problem = _Problem(param=param, F_d=F_d, row_loss=row_loss, row_inputs=(refs, q0, dq0, f_ext, model),
-                       n_scenarios=len(scenarios), dtype=q0.dtype, devices=devices, steps=steps, patience=patience,
-                       min_improvement=min_improvement, progress=sys.stderr.isatty() if progress is None else progress is True,
-                       report=report, save_to=save_to, save_every=save_every, fingerprint=fp)
+                       n_scenarios=len(scenarios), dtype=q0.dtype, devices=devices, steps=steps,
+                       time_budget=time_budget, patience=patience, min_improvement=min_improvement,
+                       progress=sys.stderr.isatty() if progress is None else progress is True, report=report, save_to=save_to, save_every=save_every, fingerprint=fp)
     if method == "cmaes":
         if population is None:
             population = default_population(sum(np.size(a[0]) for a in jax.tree_util.tree_leaves(theta)))

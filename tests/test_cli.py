@@ -96,9 +96,10 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert main(["tune", "--steps", "3", "--duration", "0.2", "--out", str(out), "--resume"]) == 0
     resumed = json.loads((out / "history.json").read_text())
     assert resumed["steps"] == 3 and resumed["loss"][:2] == history["loss"]
-    # Gradient descent, from the CMA-ES result; CMA-ES refuses the gradient's options.
+    # Gradient descent, from the CMA-ES result, stopped by a budget its first step spends; CMA-ES
+    # refuses the gradient's options.
     grad_out = tmp_path / "grad"
-    assert main(["tune", "--method", "gradient", "--steps", "1", "--starts", "2", "--duration", "0.2",
+    assert main(["tune", "--method", "gradient", "--steps", "50", "--time-budget", "1e-6", "--starts", "2", "--duration", "0.2",
                  "--gains", str(out / "gains.json"), "--out", str(grad_out)]) == 0
     assert len(json.loads((grad_out / "history.json").read_text())["grad_norm"]) == 1
     assert main(["tune", "--lr", "0.1", "--out", str(grad_out)]) == 2

@@ -176,6 +176,18 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
+@pytest.mark.parametrize("method", ["cmaes", "gradient"])
+def test_time_budget_stops_after_the_step_that_spends_it(planar, method):
+    """A budget shorter than any step: the first step (which compiles) spends it, so the run
+    stops there; the result is complete, with its before/after runs."""
+    sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    options = {"population": 4} if method == "cmaes" else {"starts": 1}
+    result = tune(sc, sc.gains, method=method, steps=50, time_budget=1e-6, **options)
+    assert result.steps == 1 and len(result.loss_history) == 1 and result.after.q.shape == result.before.q.shape
+    with pytest.raises(JaximpError, match="time_budget must be a positive number of seconds"):
+        tune(sc, sc.gains, method=method, time_budget=0.0, **options)
+
+
 def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
     """A learning rate far too large: each step that makes the loss more than REJECT_RATIO times
     the best (here 1.05, to see it on a short run) is undone (the next loss is the best one's
