@@ -1,16 +1,18 @@
-"""Gradient tuning (`tune(method="gradient")`) against a dense grid sweep on the original's default 5 s scenario.
+"""`jaximp.tune` (its default, CMA-ES) against the dense grid one would run by hand, on the default
+5 s move on the realistic plant.
 
-From K = diag(100, 100, 100, 10, 10, 10), B = diag(10, 10, 10, 1, 1, 1) with the "jt" law, tune
-all 12 diagonal gains for 100 Adam steps (learning rate 2 on the bounded log-gains, cosine-decayed
-to 0.04) on loss = RMS position error (mm) + 10 x the smooth torque-limit penalty, with every gain
-kept in the box
-K in [1, 1e4], B in [0.01, 1e3] by construction. Compare with the best point of a 32 x 32 grid over
-the translational K and B scale factors in [0.1, 100] (the same box: up to K = 1e4 N/m and
-B = 1e3 N s/m; 1024 rollouts, >10x the tuning's 100) under the same loss.
+The problem is the tuning benchmark's default one (benchmarks/tuning.py): `Actuator.realistic`,
+loss = RMS position error (mm) + RMS orientation error (deg) + 10 x the torque-limit penalty, all
+12 diagonal gains in K in [1, 1e5], B in [0.01, 1e4], from the original's K = (100, 100, 100, 10,
+10, 10), B = (10, 10, 10, 1, 1, 1). The grid scales every stiffness by one factor and every damping
+by another, n x n log-spaced factors (K x [1, 1e3], B x [0.1, 1e3], inside the same box), scored
+by `jaximp.evaluate` as `tune` scores its candidates. Both are timed with compilation; the tuner's
+best loss is also read at the grid's wall time.
 
-  python experiments/tune_vs_sweep.py [--quick]
+  python experiments/tune_vs_sweep.py [--budget 120] [--grid 32] [--quick]
 
-Writes experiments/results/tune_vs_sweep.json, tune_loss.png, tune_gains.png, tune_before_after.png.
+Writes experiments/results/tune_vs_sweep.json, tune_loss.png, tune_gains.png,
+tune_before_after.png (`--quick`: a 1 s move, an 8 x 8 grid, 20 s, files with the suffix _quick).
 """
 
 import argparse
@@ -25,58 +27,70 @@ jax.config.update("jax_num_cpu_devices", 2)
 import numpy as np  # noqa: E402
 
 import jaximp  # noqa: E402
-from jaximp import metrics, optim, param, plots, sampling, scenario  # noqa: E402
+from jaximp import metrics, param, plots, scenario  # noqa: E402
 from jaximp.objectives import Objective  # noqa: E402
-from jaximp.sweeping import sweep  # noqa: E402
-from jaximp.tuning import tune  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
+OBJECTIVE = Objective(position=1.0, orientation=1.0, torque_limit=10.0)
+BOX = param.Diagonal(K_bounds=(1.0, 1e5), B_bounds=(0.01, 1e4))
+K_FACTORS, B_FACTORS = (1.0, 1e3), (0.1, 1e3)
+CHUNK = 256  # grid settings per batch of rollouts, as many as one CMA-ES generation
+
+
+def grid_search(sc, actuator, n):
+    """Every (K factor, B factor) pair scored; ``(losses (n, n), K factors, B factors)``."""
+    k, b = np.logspace(*np.log10(K_FACTORS), n), np.logspace(*np.log10(B_FACTORS), n)
+    K0, B0 = np.asarray(sc.gains.K, float), np.asarray(sc.gains.B, float)
+    K, B = np.repeat(k, n)[:, None] * K0, np.tile(b, n)[:, None] * B0
+    F_d = np.tile(np.asarray(sc.gains.F_d, float), (n * n, 1))
+    losses = np.concatenate([
+        jaximp.evaluate(sc, jaximp.Gains(K=K[i:i + CHUNK], B=B[i:i + CHUNK], F_d=F_d[i:i + CHUNK]),
+                        objective=OBJECTIVE, actuator=actuator)[:, 0]
+        for i in range(0, n * n, CHUNK)])
+    return np.where(np.isfinite(losses), losses, np.inf).reshape(n, n), k, b
 
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true", help="1 s move, 10 steps, 8 x 8 grid")
+    parser.add_argument("--budget", type=float, default=120.0, help="tuning seconds, compilation included")
+    parser.add_argument("--grid", type=int, default=32, help="factors per axis of the grid")
+    parser.add_argument("--quick", action="store_true", help="1 s move, 8 x 8 grid, 20 s")
     args = parser.parse_args()
-    duration, steps, n_grid = (1.0, 10, 8) if args.quick else (scenario.DURATION, 100, 32)
+    duration, n, budget = (1.0, 8, 20.0) if args.quick else (scenario.DURATION, args.grid, args.budget)
     sc = scenario.default(duration=duration)
-    objective = Objective(position=1.0, torque_limit=10.0)
+    actuator = jaximp.Actuator.realistic(sc.arm)
+    start_loss = float(jaximp.evaluate(sc, sc.gains, objective=OBJECTIVE, actuator=actuator)[0])
 
     t = time.perf_counter()
-    optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(2.0, steps, 0.02)))
-    box = param.Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.01, 1e3))
-    # One start, as the README's table was measured (tune's default runs 8).
-    tuned = tune(sc, sc.gains, objective=objective, steps=steps, optimizer=optimizer, param=box, progress=True,
-                 method="gradient", starts=1)
+    losses, k, b = grid_search(sc, actuator, n)
+    grid_time = time.perf_counter() - t
+    i, j = np.unravel_index(np.argmin(losses), losses.shape)
+    grid_gains = jaximp.Gains(K=k[i] * np.asarray(sc.gains.K), B=b[j] * np.asarray(sc.gains.B), F_d=sc.gains.F_d)
+    grid_run = jaximp.simulate(sc.arm, sc.reference, grid_gains, actuator=actuator)
+
+    curve, t = [], time.perf_counter()
+    tuned = jaximp.tune(sc, sc.gains, objective=OBJECTIVE, actuator=actuator, param=BOX, steps=100_000,
+                        time_budget=budget, progress=lambda step, steps, best: curve.append((time.perf_counter() - t, best)))
     tune_time = time.perf_counter() - t
-    rms_before = float(metrics.rms_position_error(tuned.before))
-    rms_after = float(metrics.rms_position_error(tuned.after))
-    loss_after = float(objective(tuned.after, tuned.gains.F_d))
+    at_grid_time = min([best for s, best in curve if s <= grid_time], default=None)
 
-    factors = np.logspace(-1, 2, n_grid)
-    K_settings = [np.r_[np.full(3, f * 100.0), np.full(3, 10.0)] for f in factors]
-    B_settings = [np.r_[np.full(3, f * 10.0), np.full(3, 1.0)] for f in factors]
-    grid = sampling.grid(K_settings, B_settings)
-    t = time.perf_counter()
-    table = sweep(sc.arm, sc.reference, grid, metrics=("rms_position_error", "torque_limit_penalty", "peak_torque"),
-                  actuator=jaximp.Actuator(saturation="smooth"), progress=True)
-    sweep_time = time.perf_counter() - t
-    grid_loss = table.metrics["rms_position_error"] / 1e-3 + 10.0 * table.metrics["torque_limit_penalty"]
-    grid_loss = np.where(table.diverged, np.inf, grid_loss)
-    best = int(np.argmin(grid_loss))
+    def summary_of(run, gains):
+        return {"rms_position_error_m": float(metrics.rms_position_error(run)),
+                "rms_orientation_error_deg": float(np.degrees(metrics.rms_orientation_error(run))),
+                "peak_torque_over_limit": float(np.max(np.abs(run.tau) / run.tau_limit)),
+                "K": np.asarray(gains.K, float).tolist(), "B": np.asarray(gains.B, float).tolist()}
 
-    peak_frac = float(np.max(np.abs(tuned.after.tau) / tuned.after.tau_limit))
     summary = {
-        "scenario": f"default, {duration} s, law jt, smooth saturation, gains box K [1, 1e4], B [0.01, 1e3]",
-        "tune": {"loss_before": float(tuned.loss_history[0]), "loss_after": loss_after,
-                 "rms_position_error_before_m": rms_before, "rms_position_error_after_m": rms_after,
-                 "reduction": rms_before / rms_after, "rollouts": tuned.rollouts, "steps": tuned.steps,
-                 "wall_time_s": tune_time, "peak_torque_over_limit": peak_frac,
-                 "K": np.diag(tuned.gains.K).tolist() if tuned.gains.K.ndim == 2 else tuned.gains.K.tolist(),
-                 "B": np.diag(tuned.gains.B).tolist() if tuned.gains.B.ndim == 2 else tuned.gains.B.tolist(),
-                 "nonfinite_gradients": tuned.nonfinite_gradients},
-        "grid": {"loss_best": float(grid_loss[best]), "rms_position_error_best_m": float(table.metrics["rms_position_error"][best]),
-                 "rollouts": len(table), "wall_time_s": sweep_time, "diverged": int(table.diverged.sum()),
-                 "best_K_scale": float(factors[best // n_grid]), "best_B_scale": float(factors[best % n_grid])},
+        "problem": f"default {duration} s move, Actuator.realistic, loss = RMS position (mm) + RMS orientation (deg) "
+                   "+ 10 x torque-limit penalty, 12 diagonal gains in K [1, 1e5], B [0.01, 1e4]",
+        "initial": {"loss": start_loss, **summary_of(tuned.before, sc.gains)},
+        "tune": {"method": tuned.method, "loss": float(tuned.loss_history.min()), "generations": tuned.steps,
+                 "rollouts": tuned.rollouts, "wall_time_s": tune_time, "budget_s": budget,
+                 "loss_at_grid_wall_time": at_grid_time, **summary_of(tuned.after, tuned.gains)},
+        "grid": {"loss": float(losses[i, j]), "rollouts": n * n, "wall_time_s": grid_time,
+                 "diverged_or_unscored": int(np.sum(~np.isfinite(losses))), "best_K_scale": float(k[i]),
+                 "best_B_scale": float(b[j]), "interior": bool(0 < i < n - 1 and 0 < j < n - 1),
+                 **summary_of(grid_run, grid_gains)},
     }
     OUT.mkdir(exist_ok=True)
     suffix = "_quick" if args.quick else ""
