@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import sys
 import time
 from pathlib import Path
@@ -122,8 +123,35 @@ def default_population(n_params: int) -> int:
     """
     return 256 if n_params <= 24 else 64
 
+
+# CMA-ES's first generation scales gains0's stiffnesses by one common factor and its dampings by
+# another, over these decades (the search a user would run by hand, one batch), and starts from the
+# best. On the default problem of benchmarks/tuning.py a 32 x 32 grid of such scales, 13 s, had
+# scored 0.45 where CMA-ES from gains0 ended at 1.13 after 120 s (experiments/tune_vs_sweep.py).
+SCALE_DECADES = (-1.0, 3.0)
+
+
+def _scale_grid(param, gains0: Gains, population: int) -> np.ndarray:
+    """CMA-ES's first generation, ``(population, P)`` flattened unconstrained parameters:
+    ``gains0``, then ``K0 * a, B0 * b`` for a grid of factors ``a``, ``b`` log-spaced over
+    ``SCALE_DECADES`` (about ``sqrt(population)`` each), and copies of ``gains0`` to fill up. A
+    setting that the parameterisation cannot hold (below a minimum it keeps) is ``gains0`` too."""
+    n_K = math.isqrt(population - 1)
+    n_B = (population - 1) // n_K
+    K0, B0, F_d = (np.asarray(a, float) for a in (gains0.K, gains0.B, gains0.F_d))
+    x0 = np.asarray(ravel_pytree(param.init(gains0))[0], float)
+    xs = [x0]
+    for a in np.logspace(*SCALE_DECADES, n_K):
+        for b in np.logspace(*SCALE_DECADES, n_B):
+            try:
+                xs.append(np.asarray(ravel_pytree(param.init(Gains(K=K0 * a, B=B0 * b, F_d=F_d)))[0], float))
+            except JaximpError:
+                xs.append(x0)
+    return np.stack(xs + [x0] * (population - len(xs)))
+
+
 FORMAT = "jaximp-tune-state"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 
 def _save_state(path: Path, fp: str, arrays: dict) -> None:
@@ -390,8 +418,10 @@ def _descend(problem: _Problem, theta, optimizer, starts: int):
                 nonfinite_gradients=run.nonfinite, rejected_steps=run.rejected, wall_time=run.elapsed)
 
 
-def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int):
-    """CMA-ES on the flattened unconstrained parameters, one generation per batch of rollouts."""
+def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int, first):
+    """CMA-ES on the flattened unconstrained parameters, one generation per batch of rollouts. The
+    first generation is ``first`` ``(population, P)`` when given (:func:`_scale_grid`), and CMA-ES
+    starts from its best; otherwise from ``theta0``."""
     from cmaes import CMA
 
     x0, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: jnp.asarray(a, problem.dtype), theta0))
@@ -403,11 +433,20 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
         return jax.ops.segment_sum(values, row_candidate, population)
 
     evaluate = _compile.jit(evaluate)
-    es = CMA(mean=np.asarray(x0, float), sigma=sigma, population_size=population, seed=seed)
+    ranked = lambda values: np.where(np.isfinite(values), values, np.finfo(float).max)  # noqa: E731
+    new_cma = lambda mean: CMA(mean=np.asarray(mean, float), sigma=sigma, population_size=population, seed=seed)  # noqa: E731
+    es = None if first is not None else new_cma(x0)
+
+    def candidates():
+        return first if es is None else np.array([es.ask() for _ in range(population)])
 
     def tell(xs, values):
+        nonlocal es
         # A non-finite loss (a run the objective could not score) ranks last.
-        es.tell(list(zip(xs, np.where(np.isfinite(values), values, np.finfo(float).max))))
+        if es is None:
+            es = new_cma(xs[np.argmin(ranked(values))])
+        else:
+            es.tell(list(zip(xs, ranked(values))))
 
     xs_all, values_all, elapsed = [], [], 0.0
     if problem.save_to is not None and problem.save_to.exists():
@@ -415,8 +454,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
         # cmaes draws every candidate from its seeded generator, so asking again and telling the
         # saved values rebuilds its state exactly, without a rollout.
         for xs, values in zip(data["candidates"], data["values"]):
-            asked = np.array([es.ask() for _ in range(population)])
-            if not np.allclose(asked, xs, rtol=1e-6, atol=1e-9):
+            if not np.allclose(candidates(), xs, rtol=1e-6, atol=1e-9):
                 raise JaximpError(f"{problem.save_to} cannot be replayed by this version of cmaes; delete it to start afresh")
             tell(xs, values)
             xs_all.append(xs)
@@ -441,7 +479,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int)
     for k in range(len(values_all), problem.steps):
         if problem.done(since_best, elapsed):
             break
-        xs = np.array([es.ask() for _ in range(population)])
+        xs = candidates()
         values = np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float)
         tell(xs, values)
         best_loss, since_best = track(best_loss, since_best, values)
@@ -480,6 +518,7 @@ def tune(
     param=None,
     population: int | None = None,
     sigma: float | None = None,
+    scale_grid: bool | None = None,
     optimizer: optim.GradientTransformation | None = None,
     starts: int | None = None,
     law: str = "jt",
@@ -523,6 +562,10 @@ def tune(
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
         the unconstrained values (default ``DEFAULT_SIGMA``).
+      scale_grid: CMA-ES only (default ``True``): its first generation is ``gains0`` and a grid of
+        ``gains0`` with every stiffness scaled by one factor and every damping by another, each
+        factor over ``10^-1 ... 10^3`` (about 15 x 17 for 256 candidates, 7 x 9 for 64), and CMA-ES
+        starts from the best of them; ``False`` starts it from ``gains0``.
       optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
         values) with a cosine decay to 5 % over ``steps``, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
@@ -585,9 +628,12 @@ def tune(
             raise JaximpError(f"population must be an integer >= 2, got {population!r}")
         if not (isinstance(sigma, (int, float)) and 0 < sigma < np.inf):
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
+        scale_grid = True if scale_grid is None else scale_grid
+        if not isinstance(scale_grid, bool):
+            raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
     else:
-        if population is not None or sigma is not None:
-            raise JaximpError("population and sigma apply to method='cmaes' only")
+        if population is not None or sigma is not None or scale_grid is not None:
+            raise JaximpError("population, sigma and scale_grid apply to method='cmaes' only")
         starts = DEFAULT_STARTS if starts is None else starts
         if not (isinstance(starts, int) and starts >= 1):
             raise JaximpError(f"starts must be a positive integer, got {starts!r}")
@@ -613,7 +659,8 @@ def tune(
     if save_to is not None:
         save_to = Path(save_to)
         inputs = [*jax.tree_util.tree_leaves(gains_np), *refs, q0, dq0, f_ext, *jax.tree_util.tree_leaves(model)]
-        options = (method, objective, param, config, checkpoint, truncation, min_improvement, starts, population, sigma, seed)
+        options = (method, objective, param, config, checkpoint, truncation, min_improvement, starts, population, sigma,
+                   scale_grid, seed)
         fp = fingerprint(arm, options, inputs)
     report = progress if callable(progress) else (lambda step, total, best: None)
     problem = _Problem(param=param, F_d=F_d, row_loss=row_loss, row_inputs=(refs, q0, dq0, f_ext, model),
@@ -623,7 +670,8 @@ def tune(
     if method == "cmaes":
         if population is None:
             population = default_population(sum(np.size(a[0]) for a in jax.tree_util.tree_leaves(theta)))
-        out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed)
+        first = _scale_grid(param, gains_np, population) if scale_grid else None
+        out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, first)
         batch = population
     else:
         if not gains0.batch_shape:

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 
 import jaximp
 from jaximp import JaximpError, metrics, objectives, param
@@ -170,9 +171,21 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
              for s in two]
     np.testing.assert_allclose(result.loss_history.min(), np.mean(alone), rtol=1e-4)
     np.testing.assert_allclose(float(objective(result.after, result.gains.F_d)), alone[0], rtol=1e-5)
-    # Another seed draws other candidates; patience stops a run that no longer improves.
-    assert not np.array_equal(tune(sc, sc.gains, steps=1, population=12, seed=2).loss_history_all,
-                              tune(sc, sc.gains, steps=1, population=12, seed=1).loss_history_all)
+    # The first generation is gains0, then gains0 with K and B each scaled by a common factor
+    # (here a 3 x 3 grid over 10^-1 ... 10^3, then gains0 again to fill the population).
+    np.testing.assert_allclose(result.loss_history_all[0, 0], np.mean(
+        [float(objective(jaximp.simulate(planar, s.reference, sc.gains, q0=s.q0, actuator=jaximp.Actuator(saturation="smooth")),
+                         sc.gains.F_d)) for s in two]), rtol=1e-4)
+    box = param.Diagonal()
+    first = jaximp.tuning._scale_grid(box, sc.gains, 12)
+    _, unravel = ravel_pytree(box.init(sc.gains))
+    scales = [np.asarray(box.gains(unravel(x), sc.gains.F_d).K)[0] / 50.0 for x in first]
+    np.testing.assert_allclose(scales, [1, 0.1, 0.1, 0.1, 10, 10, 10, 1000, 1000, 1000, 1, 1], rtol=1e-4)
+    assert tune(two, sc.gains, steps=1, population=12, seed=1, scale_grid=False).loss_history_all[0, 0] != result.loss_history_all[0, 0]
+    # Another seed draws other candidates from the second generation on; patience stops a run
+    # that no longer improves.
+    assert not np.array_equal(tune(sc, sc.gains, steps=2, population=12, seed=2).loss_history_all[1],
+                              tune(sc, sc.gains, steps=2, population=12, seed=1).loss_history_all[1])
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
@@ -237,7 +250,7 @@ def test_tune_bad_input(planar):
     batch = jaximp.Gains(K=np.full((2, 6), 50.0), B=np.full((2, 6), 5.0))
     with pytest.raises(JaximpError, match="a batch of gains0 applies to method='gradient' only"):
         tune(sc, batch)
-    with pytest.raises(JaximpError, match="population and sigma apply to method='cmaes' only"):
+    with pytest.raises(JaximpError, match="population, sigma and scale_grid apply to method='cmaes' only"):
         tune(sc, sc.gains, method="gradient", population=8)
     with pytest.raises(JaximpError, match="population must be an integer >= 2"):
         tune(sc, sc.gains, population=1)
