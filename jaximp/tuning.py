@@ -311,9 +311,11 @@ class _Problem:
     def bar(self, done: int):
         return tqdm(total=self.steps, initial=done, desc="tune", unit="step", disable=not self.progress, file=sys.stderr)
 
-    def done(self, since_best: int, elapsed: float) -> bool:
+    def done(self, steps_done: int, since_best: int, elapsed: float) -> bool:
         """Whether to stop before the next step: no improvement for ``patience`` steps, or the
-        time budget spent."""
+        time budget spent (choosing the starts may spend it: one step is always made)."""
+        if steps_done == 0:
+            return False
         stalled = bool(self.patience) and since_best >= self.patience
         return stalled or (self.time_budget is not None and elapsed >= self.time_budget)
 
@@ -337,8 +339,9 @@ def _checked(gains):
     return type(gains)(K=gains.K, B=gains.B, F_d=gains.F_d)
 
 
-def _descend(problem: _Problem, theta, optimizer, starts: int):
-    """Multi-start gradient descent; returns the winner's parameters and the histories."""
+def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float):
+    """Multi-start gradient descent, ``elapsed`` s into the run (choosing the starts); returns the
+    winner's parameters and the histories."""
     n_dev, per_device, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
 
     def one_row(th, row, w):
@@ -365,13 +368,13 @@ def _descend(problem: _Problem, theta, optimizer, starts: int):
 
     step_fn = _compile.jit(update)
     run = _RunState(theta=theta, opt_state=jax.vmap(optimizer.init)(theta), best_theta=theta,
-                    best_loss=np.full(starts, np.inf), scale=np.ones(starts))
+                    best_loss=np.full(starts, np.inf), scale=np.ones(starts), elapsed=elapsed)
     if problem.save_to is not None and problem.save_to.exists():
         run = _RunState.load(problem.save_to, problem.fingerprint, run)
     started = time.perf_counter() - run.elapsed
     bar = problem.bar(len(run.losses))
     for k in range(len(run.losses), problem.steps):
-        if problem.done(run.since_best, run.elapsed):
+        if problem.done(k, run.since_best, run.elapsed):
             break
         current = run.theta
         gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
@@ -418,21 +421,29 @@ def _descend(problem: _Problem, theta, optimizer, starts: int):
                 nonfinite_gradients=run.nonfinite, rejected_steps=run.rejected, wall_time=run.elapsed)
 
 
+def _batch_loss(problem: _Problem, theta0, n: int):
+    """``(loss, x0, unravel)``: ``loss(xs)`` is the loss of ``n`` candidates' flattened
+    unconstrained parameters ``(n, P)`` (their mean over the scenarios, ``(n,)``, one sharded batch
+    of forward rollouts); ``x0`` and ``unravel`` flatten and rebuild ``theta0``."""
+    x0, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: jnp.asarray(a, problem.dtype), theta0))
+    n_dev, _, row_candidate, weight, inputs = problem.rows(n, 1)
+    rows = _devices.shard_batch(jax.vmap(lambda th, row, w: w * problem.row_loss(th, row)), n_dev, (0, 0, 0))
+
+    def evaluate(xs, inputs):
+        values = rows(jax.vmap(unravel)(xs[row_candidate]), inputs, weight)
+        return jax.ops.segment_sum(values, row_candidate, n)
+
+    evaluate = _compile.jit(evaluate)
+    return lambda xs: np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float), x0, unravel
+
+
 def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int, first):
     """CMA-ES on the flattened unconstrained parameters, one generation per batch of rollouts. The
     first generation is ``first`` ``(population, P)`` when given (:func:`_scale_grid`), and CMA-ES
     starts from its best; otherwise from ``theta0``."""
     from cmaes import CMA
 
-    x0, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: jnp.asarray(a, problem.dtype), theta0))
-    n_dev, _, row_candidate, weight, inputs = problem.rows(population, 1)
-    rows = _devices.shard_batch(jax.vmap(lambda th, row, w: w * problem.row_loss(th, row)), n_dev, (0, 0, 0))
-
-    def evaluate(xs, inputs):
-        values = rows(jax.vmap(unravel)(xs[row_candidate]), inputs, weight)
-        return jax.ops.segment_sum(values, row_candidate, population)
-
-    evaluate = _compile.jit(evaluate)
+    evaluate, x0, unravel = _batch_loss(problem, theta0, population)
     ranked = lambda values: np.where(np.isfinite(values), values, np.finfo(float).max)  # noqa: E731
     new_cma = lambda mean: CMA(mean=np.asarray(mean, float), sigma=sigma, population_size=population, seed=seed)  # noqa: E731
     es = None if first is not None else new_cma(x0)
@@ -477,10 +488,10 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     started = time.perf_counter() - elapsed
     bar = problem.bar(len(values_all))
     for k in range(len(values_all), problem.steps):
-        if problem.done(since_best, elapsed):
+        if problem.done(k, since_best, elapsed):
             break
         xs = candidates()
-        values = np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float)
+        values = evaluate(xs)
         tell(xs, values)
         best_loss, since_best = track(best_loss, since_best, values)
         xs_all.append(xs)
@@ -562,17 +573,21 @@ def tune(
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
         the unconstrained values (default ``DEFAULT_SIGMA``).
-      scale_grid: CMA-ES only (default ``True``): its first generation is ``gains0`` and a grid of
-        ``gains0`` with every stiffness scaled by one factor and every damping by another, each
-        factor over ``10^-1 ... 10^3`` (about 15 x 17 for 256 candidates, 7 x 9 for 64), and CMA-ES
-        starts from the best of them; ``False`` starts it from ``gains0``.
+      scale_grid: start from a grid of common scales of ``gains0`` (default for one ``gains0``):
+        ``gains0``, and ``gains0`` with every stiffness scaled by one factor and every damping by
+        another, each factor over ``10^-1 ... 10^3`` (15 x 17 settings for 256 candidates, 7 x 9
+        for 64), scored as one batch. CMA-ES's first generation is that grid, and it starts from
+        the best; gradient descent starts from the ``starts`` best distinct settings (one forward
+        batch of :func:`default_population` candidates before the first step). ``False``: CMA-ES
+        starts from ``gains0``, gradient descent from ``gains0`` and spreads around it.
       optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
         values) with a cosine decay to 5 % over ``steps``, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
       starts: gradient only, for unbatched ``gains0``: how many starts run at once (default
-        ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
-        unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``).
+        ``DEFAULT_STARTS``): the grid's best settings (``scale_grid``), or ``gains0`` itself and
+        ``starts - 1`` random perturbations of its unconstrained parameters (normal, standard
+        deviation ``START_SPREAD``, from ``seed``).
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
@@ -628,15 +643,17 @@ def tune(
             raise JaximpError(f"population must be an integer >= 2, got {population!r}")
         if not (isinstance(sigma, (int, float)) and 0 < sigma < np.inf):
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
-        scale_grid = True if scale_grid is None else scale_grid
-        if not isinstance(scale_grid, bool):
-            raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
     else:
-        if population is not None or sigma is not None or scale_grid is not None:
-            raise JaximpError("population, sigma and scale_grid apply to method='cmaes' only")
+        if population is not None or sigma is not None:
+            raise JaximpError("population and sigma apply to method='cmaes' only")
         starts = DEFAULT_STARTS if starts is None else starts
         if not (isinstance(starts, int) and starts >= 1):
             raise JaximpError(f"starts must be a positive integer, got {starts!r}")
+    scale_grid = not gains0.batch_shape if scale_grid is None else scale_grid
+    if not isinstance(scale_grid, bool):
+        raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
+    if scale_grid and gains0.batch_shape:
+        raise JaximpError("scale_grid searches around one gains0; a batch of gains0 is the starts themselves")
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, arm, engine, (refs, q0, dq0, f_ext, model), dt = _setup(scenarios, law, actuator, law_config, dt, substeps)
     param = Diagonal() if param is None else param
@@ -666,21 +683,37 @@ def tune(
     problem = _Problem(param=param, F_d=F_d, row_loss=row_loss, row_inputs=(refs, q0, dq0, f_ext, model),
                        n_scenarios=len(scenarios), dtype=q0.dtype, devices=devices, steps=steps,
                        time_budget=time_budget, patience=patience, min_improvement=min_improvement,
-                       progress=sys.stderr.isatty() if progress is None else progress is True, report=report, save_to=save_to, save_every=save_every, fingerprint=fp)
+                       progress=sys.stderr.isatty() if progress is None else progress is True, report=report,
+                       save_to=save_to, save_every=save_every, fingerprint=fp)
+    n_params = sum(np.size(a[0]) for a in jax.tree_util.tree_leaves(theta))
+    extra_rollouts = 0
     if method == "cmaes":
-        if population is None:
-            population = default_population(sum(np.size(a[0]) for a in jax.tree_util.tree_leaves(theta)))
-        first = _scale_grid(param, gains_np, population) if scale_grid else None
-        out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, first)
+        population = default_population(n_params) if population is None else population
+        grid = _scale_grid(param, gains_np, population) if scale_grid else None
+        out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid)
         batch = population
     else:
-        if not gains0.batch_shape:
+        resuming = save_to is not None and save_to.exists()  # then the parameters come from the file
+        started = time.perf_counter()
+        if scale_grid and not resuming:
+            # The best distinct settings of the grid CMA-ES starts from (one forward batch).
+            grid = _scale_grid(param, gains_np, default_population(n_params))
+            loss, _, unravel = _batch_loss(problem, jax.tree_util.tree_map(lambda a: a[0], theta), len(grid))
+            values = loss(grid)
+            distinct = np.unique(grid, axis=0, return_index=True)[1]
+            best = distinct[np.argsort(np.where(np.isfinite(values), values, np.inf)[distinct], kind="stable")][:starts]
+            theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[unravel(jnp.asarray(grid[i], q0.dtype)) for i in best])
+            extra_rollouts = len(grid) * len(scenarios)
+        if not gains0.batch_shape and len(jax.tree_util.tree_leaves(theta)[0]) < starts:
             leaves, treedef = jax.tree_util.tree_flatten(theta)
             rng = np.random.default_rng(seed)
-            # Start 0 is gains0 itself; the others are spread around it in the unconstrained space.
-            leaves = [np.concatenate([a, a + START_SPREAD * rng.normal(size=(starts - 1,) + a.shape[1:])]) for a in leaves]
+            # The first starts are gains0 itself (or the grid's best settings); the others are spread
+            # around the first in the unconstrained space.
+            more = starts - len(leaves[0])
+            leaves = [np.concatenate([a, a[0] + START_SPREAD * rng.normal(size=(more,) + a.shape[1:])]) for a in leaves]
             theta = jax.tree_util.tree_unflatten(treedef, leaves)
-        out = _descend(problem, jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta), optimizer, starts)
+        out = _descend(problem, jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta), optimizer, starts,
+                       time.perf_counter() - started)
         batch = starts
     winner = out.pop("winner")
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))
@@ -690,7 +723,7 @@ def tune(
     run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine, substeps=substeps).numpy()  # noqa: E731
     steps_run = len(out["loss_history"])
     return TuneResult(method=method, gains=tuned, before=run(start_gains[winner] if gains0.batch_shape else gains_np),
-                      after=run(tuned), steps=steps_run, rollouts=steps_run * len(scenarios) * batch, **out)
+                      after=run(tuned), steps=steps_run, rollouts=steps_run * len(scenarios) * batch + extra_rollouts, **out)
 
 
 @functools.lru_cache(maxsize=16)
