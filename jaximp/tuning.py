@@ -573,21 +573,23 @@ def tune(
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
         the unconstrained values (default ``DEFAULT_SIGMA``).
-      scale_grid: start from a grid of common scales of ``gains0`` (default for one ``gains0``):
+      scale_grid: start from a grid of common scales of ``gains0`` (default: for CMA-ES):
         ``gains0``, and ``gains0`` with every stiffness scaled by one factor and every damping by
         another, each factor over ``10^-1 ... 10^3`` (15 x 17 settings for 256 candidates, 7 x 9
         for 64), scored as one batch. CMA-ES's first generation is that grid, and it starts from
-        the best; gradient descent starts from the ``starts`` best distinct settings (one forward
-        batch of :func:`default_population` candidates before the first step). ``False``: CMA-ES
-        starts from ``gains0``, gradient descent from ``gains0`` and spreads around it.
+        the best. Gradient descent (``scale_grid=True``) starts from the ``starts`` best distinct
+        settings, after one forward batch of :func:`default_population` candidates that costs a
+        compilation of its own: on the 5 s default move of the tuning benchmark it ended at 0.377
+        against 0.48 and 1.13 without, on the 1 s tasks it was behind at 60 s (free space 1.15
+        against 1.12; contact 14.2 against 12.8, and no step at all within 60 s on one seed).
       optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
         values) with a cosine decay to 5 % over ``steps``, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
       starts: gradient only, for unbatched ``gains0``: how many starts run at once (default
-        ``DEFAULT_STARTS``): the grid's best settings (``scale_grid``), or ``gains0`` itself and
+        ``DEFAULT_STARTS``): ``gains0`` itself and
         ``starts - 1`` random perturbations of its unconstrained parameters (normal, standard
-        deviation ``START_SPREAD``, from ``seed``).
+        deviation ``START_SPREAD``, from ``seed``), or with ``scale_grid`` the grid's best.
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
@@ -649,7 +651,7 @@ def tune(
         starts = DEFAULT_STARTS if starts is None else starts
         if not (isinstance(starts, int) and starts >= 1):
             raise JaximpError(f"starts must be a positive integer, got {starts!r}")
-    scale_grid = not gains0.batch_shape if scale_grid is None else scale_grid
+    scale_grid = method == "cmaes" if scale_grid is None else scale_grid
     if not isinstance(scale_grid, bool):
         raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
     if scale_grid and gains0.batch_shape:

@@ -144,17 +144,16 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     assert result.K_history.shape == (15, 6) and result.nonfinite_gradients == 0
     stalled = tune(sc, sc.gains, method="gradient", steps=30, patience=2, min_improvement=0.5)
     assert stalled.steps < 30
-    # One gains0: DEFAULT_STARTS starts in one batch. By default the best distinct settings of the
-    # scale grid, best first (scored again by the gradient's program: float32 differences)...
-    grid = tune(sc, sc.gains, method="gradient", steps=2)
-    first = grid.loss_history_all[0]
-    assert first.shape == (jaximp.tuning.DEFAULT_STARTS,) and np.all(np.diff(first) >= -1e-3 * first[1:])
-    # ... without it gains0 itself and spreads around it; the grid holds gains0, so it starts lower.
-    spread = tune(sc, sc.gains, method="gradient", steps=2, scale_grid=False)
+    # One gains0: DEFAULT_STARTS starts in one batch, by default gains0 itself and spreads
+    # around it...
+    spread = tune(sc, sc.gains, method="gradient", steps=2)
     assert spread.loss_history_all.shape == (2, jaximp.tuning.DEFAULT_STARTS)
-    assert spread.loss_history_all[0, 0] == pytest.approx(
-        tune(sc, sc.gains, method="gradient", steps=1, starts=1, scale_grid=False).loss_history[0], rel=1e-5)
+    assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0], rel=1e-5)
     assert len(set(np.round(spread.loss_history_all[0], 4))) == jaximp.tuning.DEFAULT_STARTS
+    # ... or the best distinct settings of the scale grid, best first (scored again by the
+    # gradient's program: float32 differences); the grid holds gains0, so they start lower.
+    first = tune(sc, sc.gains, method="gradient", steps=2, scale_grid=True).loss_history_all[0]
+    assert first.shape == (jaximp.tuning.DEFAULT_STARTS,) and np.all(np.diff(first) >= -1e-3 * first[1:])
     assert first[0] < spread.loss_history_all[0, 0]
     with pytest.raises(JaximpError, match="starts must be a positive integer"):
         tune(sc, sc.gains, method="gradient", starts=0)
@@ -324,7 +323,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
     direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
     walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0)) for d in (0.005, 0.01)]
     scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
-    result = tune(scenarios, gains, method="gradient", steps=1, starts=1, scale_grid=False)
+    result = tune(scenarios, gains, method="gradient", steps=1, starts=1)
     objective = Objective()
     alone = []
     for sc in scenarios:
@@ -358,8 +357,7 @@ def test_tune_shards_starts_and_scenarios_across_devices():
         opt = jaximp.optim.adam(0.05)
         runs = dict(
             sharded=jaximp.tune(scenarios, starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all[:, 2],
-            alone=jaximp.tune(scenarios, last, method="gradient", steps=4, devices=1, starts=1, optimizer=opt,
-                              scale_grid=False).loss_history,
+            alone=jaximp.tune(scenarios, last, method="gradient", steps=4, devices=1, starts=1, optimizer=opt).loss_history,
             padded=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all,
             one_device=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=1, optimizer=opt).loss_history_all,
             cma_sharded=jaximp.tune(scenarios, gains, steps=3, population=5, devices=2).loss_history_all,
