@@ -550,9 +550,11 @@ def tune(
     """Tune impedance gains through the rollout, by CMA-ES (default) or by gradient descent.
 
     The default is the method that measured best under equal wall-clock budgets (README,
-    "Tuning benchmark"): CMA-ES through batched rollouts was level with gradient descent on 12
-    gains (within 3 % on four of five problems, ahead by 10 % on the fifth) and lower on five of
-    six problems with 42 or 198 parameters, and it starts sooner (less to compile).
+    "Tuning benchmark"): CMA-ES through batched rollouts, its first generation a grid of common
+    stiffness and damping scales, ended lowest on 10 of 13 problems: on 12 gains within 2 % of
+    gradient descent on two of five problems, 3 % behind it on one, ahead on the other two (10 %
+    and 2.3x); lower on every problem with 42 or 198 parameters; and it starts sooner (less to
+    compile).
 
     Args:
       scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
