@@ -124,15 +124,16 @@ def default_population(n_params: int) -> int:
     return 256 if n_params <= 24 else 64
 
 
-# CMA-ES's first generation scales gains0's stiffnesses by one common factor and its dampings by
-# another, over these decades (the search a user would run by hand, one batch), and starts from the
-# best. On the default problem of benchmarks/tuning.py a 32 x 32 grid of such scales, 13 s, had
-# scored 0.45 where CMA-ES from gains0 ended at 1.13 after 120 s (experiments/tune_vs_sweep.py).
+# The scale grid (CMA-ES's first generation; gradient descent's starts with scale_grid=True)
+# scales gains0's stiffnesses by one common factor and its dampings by another, over these decades:
+# the search a user would run by hand, one batch. On the default problem of benchmarks/tuning.py a
+# 32 x 32 grid of such scales, 13 s, had scored 0.45 where CMA-ES from gains0 ended at 1.13 after
+# 120 s (experiments/tune_vs_sweep.py).
 SCALE_DECADES = (-1.0, 3.0)
 
 
 def _scale_grid(param, gains0: Gains, population: int) -> np.ndarray:
-    """CMA-ES's first generation, ``(population, P)`` flattened unconstrained parameters:
+    """The scale grid, ``(population, P)`` flattened unconstrained parameters:
     ``gains0``, then ``K0 * a, B0 * b`` for a grid of factors ``a``, ``b`` log-spaced over
     ``SCALE_DECADES`` (about ``sqrt(population)`` each), and copies of ``gains0`` to fill up. A
     setting that the parameterisation cannot hold (below a minimum it keeps) is ``gains0`` too."""
@@ -589,9 +590,9 @@ def tune(
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
       starts: gradient only, for unbatched ``gains0``: how many starts run at once (default
-        ``DEFAULT_STARTS``): ``gains0`` itself and
-        ``starts - 1`` random perturbations of its unconstrained parameters (normal, standard
-        deviation ``START_SPREAD``, from ``seed``), or with ``scale_grid`` the grid's best.
+        ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
+        unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``), or
+        with ``scale_grid`` the grid's best.
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
