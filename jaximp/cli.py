@@ -403,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
     tun.add_argument("--method", choices=["cmaes", "gradient"], default="cmaes",
-                     help="CMA-ES on batched rollouts (default: it won every comparison in the README) or gradient descent")
+                     help="CMA-ES on batched rollouts from a grid of K and B scales (default: lowest on 10 of the README's 13 tuning problems) or gradient descent")
     tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient) (default 100)")
     tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
