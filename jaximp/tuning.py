@@ -309,6 +309,11 @@ class _Problem:
     def rows(self, candidates: int, min_rows_per_device: int):
         return _rows(candidates, self.n_scenarios, self.row_inputs, self.devices, min_rows_per_device, self.dtype)
 
+    @property
+    def resuming(self) -> bool:
+        """Whether a saved run is there to continue (its parameters and histories then come from it)."""
+        return self.save_to is not None and self.save_to.exists()
+
     def bar(self, done: int):
         return tqdm(total=self.steps, initial=done, desc="tune", unit="step", disable=not self.progress, file=sys.stderr)
 
@@ -370,7 +375,7 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float):
     step_fn = _compile.jit(update)
     run = _RunState(theta=theta, opt_state=jax.vmap(optimizer.init)(theta), best_theta=theta,
                     best_loss=np.full(starts, np.inf), scale=np.ones(starts), elapsed=elapsed)
-    if problem.save_to is not None and problem.save_to.exists():
+    if problem.resuming:
         run = _RunState.load(problem.save_to, problem.fingerprint, run)
     started = time.perf_counter() - run.elapsed
     bar = problem.bar(len(run.losses))
@@ -461,7 +466,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
             es.tell(list(zip(xs, ranked(values))))
 
     xs_all, values_all, elapsed = [], [], 0.0
-    if problem.save_to is not None and problem.save_to.exists():
+    if problem.resuming:
         data = _load_state(problem.save_to, problem.fingerprint)
         # cmaes draws every candidate from its seeded generator, so asking again and telling the
         # saved values rebuilds its state exactly, without a rollout.
@@ -698,9 +703,8 @@ def tune(
         out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid)
         batch = population
     else:
-        resuming = save_to is not None and save_to.exists()  # then the parameters come from the file
         started = time.perf_counter()
-        if scale_grid and not resuming:
+        if scale_grid and not problem.resuming:
             # The best distinct settings of the grid CMA-ES starts from (one forward batch).
             grid = _scale_grid(param, gains_np, default_population(n_params))
             loss, _, unravel = _batch_loss(problem, jax.tree_util.tree_map(lambda a: a[0], theta), len(grid))
