@@ -190,24 +190,29 @@ def _tune(args) -> int:
     import numpy as np
 
     from jaximp import metrics, optim, param, plots, scenario, tasks
+    from jaximp.actuator import Actuator
     from jaximp.objectives import Objective
     from jaximp.tuning import tune
 
     task = None
     if args.task:
         given = [flag for flag, value in (("--dt", args.dt), ("--K-max", args.K_max), ("--B-max", args.B_max),
-                                          ("--orientation-weight", args.orientation_weight)) if value is not None]
+                                          ("--orientation-weight", args.orientation_weight), ("--plant", args.plant))
+                 if value is not None]
         if given:
-            raise JaximpError(f"{', '.join(given)}: --task {args.task} brings its own control period, box and objective")
+            raise JaximpError(f"{', '.join(given)}: --task {args.task} brings its own control period, plant, box and objective")
         task = tasks.TASKS[args.task](**({} if args.duration is None else {"duration": args.duration}))
         scenarios, objective, actuator, box = task.train, task.objective, task.actuator, task.param
         sc = scenarios[0]
     else:
         default = lambda value, fallback: fallback if value is None else value  # noqa: E731
         sc = scenario.default(duration=default(args.duration, 5.0), dt=default(args.dt, 1e-3))
-        scenarios, actuator = sc, None
-        objective = Objective(position=1.0, orientation=default(args.orientation_weight, 0.0), torque_limit=10.0)
-        box = param.Diagonal(K_bounds=(1.0, default(args.K_max, 1e4)), B_bounds=(0.01, default(args.B_max, 1e3)))
+        # The realistic plant by default: on the ideal one stiffer is always better, so tuning runs
+        # into the box's corner and a limp wrist costs nothing unless orientation counts (#14).
+        scenarios = sc
+        actuator = Actuator.realistic(sc.arm) if args.plant != "ideal" else None
+        objective = Objective(position=1.0, orientation=default(args.orientation_weight, 1.0), torque_limit=10.0)
+        box = param.Diagonal(K_bounds=(1.0, default(args.K_max, 1e5)), B_bounds=(0.01, default(args.B_max, 1e4)))
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     if args.method == "cmaes" and (args.lr is not None or args.starts is not None):
         raise JaximpError("--lr and --starts apply to --method gradient; CMA-ES takes --population")
@@ -216,7 +221,9 @@ def _tune(args) -> int:
     optimizer = None  # tune's default
     if args.lr is not None:
         optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
-    on = f"task {args.task} ({len(task.train)} scenarios, {len(task.held_out)} held out)" if task else "the default scenario"
+    plant = "realistic" if task else args.plant or "realistic"
+    on = (f"task {args.task} ({len(task.train)} scenarios, {len(task.held_out)} held out)" if task else
+          f"the default scenario, {plant} plant")
     print(f"jaximp tune: {sc.arm.name} on {on}, law {args.law}, {len(sc.reference)} steps per rollout, {args.method}, "
           f"{args.steps} steps")
     out = Path(args.out)
@@ -233,7 +240,7 @@ def _tune(args) -> int:
     write_gains(out / "gains.json", result.gains)
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
     history = {
-        "method": result.method, "loss": result.loss_history.tolist(),
+        "method": result.method, "plant": plant, "loss": result.loss_history.tolist(),
         "grad_norm": None if result.grad_norm_history is None else result.grad_norm_history.tolist(),
         "K": result.K_history.tolist(), "B": result.B_history.tolist(), "steps": result.steps,
         "rollouts": result.rollouts, "wall_time_s": result.wall_time, "nonfinite_gradients": result.nonfinite_gradients,
@@ -413,15 +420,18 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--task", choices=TASK_NAMES, default=None,
                      help="tune on a task of jaximp.tasks (realistic plant, its scenarios, objective and box) and "
                           "report the loss on its held-out draws (default: the default scenario)")
-    tun.add_argument("--K-max", type=float, default=None, help="largest stiffness allowed (default 1e4)")
-    tun.add_argument("--B-max", type=float, default=None, help="largest damping allowed (default 1e3)")
+    tun.add_argument("--plant", choices=["realistic", "ideal"], default=None,
+                     help="without --task: realistic (jaximp.Actuator.realistic: delay, encoder, filtered velocity, "
+                          "friction, motor lag, torque limits; the default) or ideal (only a smooth torque saturation)")
+    tun.add_argument("--K-max", type=float, default=None, help="largest stiffness allowed (default 1e5)")
+    tun.add_argument("--B-max", type=float, default=None, help="largest damping allowed (default 1e4)")
     tun.add_argument("--patience", type=int, default=None, help="stop after this many steps without improvement")
     tun.add_argument("--time-budget", type=float, default=None,
                      help="stop after this many seconds of tuning, compilation included (with a large --steps)")
     tun.add_argument("--resume", action="store_true",
                      help="continue an interrupted run from OUT/tune_state.npz (saved every 10 steps)")
     tun.add_argument("--orientation-weight", type=float, default=None,
-                     help="weight of the RMS orientation error (per deg, default 0)")
+                     help="weight of the RMS orientation error (per deg; default 1, as the position error's per mm)")
     tun.add_argument("--duration", type=float, default=None, help="move duration, s (default 5, or the task's)")
     tun.add_argument("--dt", type=float, default=None, help="control period, s (default 0.001)")
     tun.add_argument("--substeps", type=int, default=1, help="physics steps per control period (default 1)")

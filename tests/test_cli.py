@@ -76,8 +76,8 @@ def test_tune_on_a_task_reports_its_held_out_draws(tmp_path, capsys):
     history = json.loads((out / "history.json").read_text())
     assert history["held_out_loss_after"] < history["held_out_loss_before"]
     assert "unknown payload: mean loss on the 4 held-out draws" in capsys.readouterr().out
-    assert main(["tune", "--task", "contact", "--K-max", "1e3", "--out", str(out)]) == 2
-    assert "--K-max: --task contact brings its own" in capsys.readouterr().err
+    assert main(["tune", "--task", "contact", "--K-max", "1e3", "--plant", "ideal", "--out", str(out)]) == 2
+    assert "--K-max, --plant: --task contact brings its own" in capsys.readouterr().err
 
 
 def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
@@ -89,6 +89,7 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert set(gains) == {"K", "B", "F_d"} and len(gains["K"]) == 6
     history = json.loads((out / "history.json").read_text())
     assert history["steps"] == 2 and len(history["loss"]) == 2 and history["method"] == "cmaes"
+    assert history["plant"] == "realistic"
     for name in ("tune_loss.png", "tune_gains.png", "tune_before_after.png"):
         assert (out / name).is_file()
     assert "RMS position error" in capsys.readouterr().out
@@ -100,8 +101,9 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     # refuses the gradient's options.
     grad_out = tmp_path / "grad"
     assert main(["tune", "--method", "gradient", "--steps", "50", "--time-budget", "1e-6", "--starts", "2", "--duration", "0.2",
-                 "--gains", str(out / "gains.json"), "--out", str(grad_out)]) == 0
-    assert len(json.loads((grad_out / "history.json").read_text())["grad_norm"]) == 1
+                 "--plant", "ideal", "--gains", str(out / "gains.json"), "--out", str(grad_out)]) == 0
+    grad_history = json.loads((grad_out / "history.json").read_text())
+    assert len(grad_history["grad_norm"]) == 1 and grad_history["plant"] == "ideal"
     assert main(["tune", "--lr", "0.1", "--out", str(grad_out)]) == 2
     assert "--lr and --starts apply to --method gradient" in capsys.readouterr().err
     # jaximp simulate reads the tuned gains.
