@@ -16,10 +16,10 @@ Parameterisations, each starting from the original's gains:
   batches of 256 normal draws (standard deviation 0.5) around the initial factors;
 - ``schedule`` (198, K(t) and B(t) on 16 knots, `param.VariableImpedance`, stable by construction;
   inertia bound 1.5 x the largest task-space inertia along the first scenario's run with the
-  initial gains, alpha = B0 / (2 m) per axis);
+  initial gains, alpha = B0 / (2 m) per axis); random search as for ``full``, in its parameters;
 - ``contact`` (24, free-space and in-contact diagonal gains in the problem's box, blended on the
-  measured contact force between 1 and 3 N, `param.ContactSwitch`), for the problems with contact.
-The last two get no random search (`evaluate` takes constant gains).
+  measured contact force between 1 and 3 N, `param.ContactSwitch`), for the problems with contact;
+  random search by two independent Latin hypercubes in the box, one per set.
 Methods: `jaximp.tune` with its defaults (CMA-ES), `jaximp.tune(method="gradient")` with its
 defaults, and random search, all scoring through jaximp's batched rollouts (`tune`'s rows;
 random search through `jaximp.evaluate`).
@@ -75,31 +75,43 @@ class Problem:
         return jaximp.evaluate(self.scenarios, gains, objective=self.objective, actuator=self.actuator).mean(axis=1)
 
 
+def settings(batch):
+    """A pytree of BATCH stacked settings as a list of them (what `jaximp.evaluate` scores)."""
+    return [jax.tree_util.tree_map(lambda a: np.asarray(a[i], float), batch) for i in range(BATCH)]
+
+
+def around(p, gains0, spread=0.5):
+    """Random search for a parameterisation without a box: ``random(seed)``, BATCH normal draws
+    (standard deviation ``spread``) around ``gains0``'s unconstrained parameters."""
+    x0, unravel = ravel_pytree(p.init(gains0))
+    to_gains = jax.jit(jax.vmap(lambda x: p.gains(unravel(x), gains0.F_d)))
+    return lambda seed: settings(to_gains(np.asarray(x0 + spread * np.random.default_rng(seed).normal(size=(BATCH, x0.size)),
+                                                     np.float32)))
+
+
 def search_space(problem, kind):
-    """``(param, random(seed) -> batch of BATCH Gains or None)`` for a parameterisation."""
+    """``(param, random(seed) -> BATCH settings)`` for a parameterisation."""
+    box = problem.box
+    F_d = np.tile(np.asarray(problem.gains0.F_d, float), (BATCH, 1))
+    lhs = lambda seed: sampling.latin_hypercube(BATCH, box.K_bounds, box.B_bounds, seed=seed, F_d=F_d)  # noqa: E731
     if kind == "diagonal":
-        box = problem.box
-        F_d = np.tile(np.asarray(problem.gains0.F_d, float), (BATCH, 1))
-        return box, lambda seed: sampling.latin_hypercube(BATCH, box.K_bounds, box.B_bounds, seed=seed, F_d=F_d)
+        return box, lhs
     if kind == "full":
         p = param.Cholesky()
-        x0, unravel = ravel_pytree(p.init(problem.gains0))
-        to_gains = jax.jit(jax.vmap(lambda x: p.gains(unravel(x), problem.gains0.F_d)))
-
-        def random(seed):
-            g = to_gains(np.asarray(x0 + 0.5 * np.random.default_rng(seed).normal(size=(BATCH, x0.size)), np.float32))
-            return jaximp.Gains(K=np.asarray(g.K, float), B=np.asarray(g.B, float), F_d=np.asarray(g.F_d, float))
-
-        return p, random
+        return p, around(p, problem.gains0)
     if kind == "contact":
-        return param.ContactSwitch(inner=problem.box, threshold=2.0, width=1.0), None
+        p = param.ContactSwitch(inner=box, threshold=2.0, width=1.0)
+        # Both sets from Latin hypercubes in the box, drawn independently.
+        return p, lambda seed: [jaximp.ContactGains(free=free, contact=contact, threshold=p.threshold, width=p.width)
+                                for free, contact in zip(settings(lhs(seed)), settings(lhs(seed + 500)))]
     sc = problem.scenarios[0]
     run = jaximp.simulate(sc.arm, sc.reference, problem.gains0, q0=sc.q0, f_ext=sc.f_ext, scene=sc.wall,
                           actuator=problem.actuator)
     q = np.asarray(run.q)
     mass = 1.5 * np.max([param.task_mass(sc.arm, qi) for qi in q[:: max(len(q) // 20, 1)]], axis=0)
     alpha = 0.5 * np.diagonal(np.asarray(problem.gains0.matrices()[1])) / mass
-    return param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=16), None
+    p = param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=16)
+    return p, around(p, problem.gains0)
 
 
 def run_tune(problem, space, budget, seed, method):
@@ -167,8 +179,6 @@ def main():
             key = f"{name}, {kind} ({size} parameters), {args.budget:g} s"
             runs = {}
             for method in args.methods:
-                if method == "random" and space[1] is None:
-                    continue
                 runs[method] = []
                 for seed in range(args.seeds):
                     jax.clear_caches()  # every run pays its own compilation, as a fresh process would

@@ -107,10 +107,15 @@ DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
 METHODS = ("cmaes", "gradient")
-# CMA-ES's initial step size in the parameterisation's unconstrained values. On the realistic plant
-# over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal gains, 0.114 and
-# 0.113 on 42 Cholesky parameters) but 1.0 was ahead at 15 s (0.43 against 1.32).
+# CMA-ES's initial step size in the parameterisation's unconstrained values, from gains0. On the
+# realistic plant over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal
+# gains, 0.114 and 0.113 on 42 Cholesky parameters) but 1.0 was ahead at 15 s (0.43 against 1.32).
 DEFAULT_SIGMA = 1.0
+# From the scale grid's best the global search is done and CMA-ES refines: over 60 s, two seeds,
+# six rows of benchmarks/tuning.py run side by side, 0.5 ended 0.80x of 1.0's loss on 42 Cholesky
+# parameters of the default move, 0.89x on contact-switched gains (where 1.0 had stalled after the
+# grid) and within 1 % on the other four.
+GRID_SIGMA = 0.5
 
 
 def default_population(n_params: int) -> int:
@@ -580,7 +585,8 @@ def tune(
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
-        the unconstrained values (default ``DEFAULT_SIGMA``).
+        the unconstrained values (default ``GRID_SIGMA``, 0.5, from the scale grid's best;
+        ``DEFAULT_SIGMA``, 1.0, from ``gains0`` with ``scale_grid=False``).
       scale_grid: start from a grid of common scales of ``gains0`` (default: for CMA-ES):
         ``gains0``, and ``gains0`` with every stiffness scaled by one factor and every damping by
         another, each factor over ``10^-1 ... 10^3`` (15 x 17 settings for 256 candidates, 7 x 9
@@ -648,10 +654,9 @@ def tune(
         if given or gains0.batch_shape:
             raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' only; CMA-ES "
                               "searches around one gains0 with population= candidates per generation")
-        sigma = DEFAULT_SIGMA if sigma is None else sigma
         if not (population is None or (isinstance(population, int) and population >= 2)):
             raise JaximpError(f"population must be an integer >= 2, got {population!r}")
-        if not (isinstance(sigma, (int, float)) and 0 < sigma < np.inf):
+        if not (sigma is None or (isinstance(sigma, (int, float)) and 0 < sigma < np.inf)):
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
     else:
         if population is not None or sigma is not None:
@@ -664,6 +669,8 @@ def tune(
         raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
     if scale_grid and gains0.batch_shape:
         raise JaximpError("scale_grid searches around one gains0; a batch of gains0 is the starts themselves")
+    if method == "cmaes" and sigma is None:
+        sigma = GRID_SIGMA if scale_grid else DEFAULT_SIGMA
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, arm, engine, (refs, q0, dq0, f_ext, model), dt = _setup(scenarios, law, actuator, law_config, dt, substeps)
     param = Diagonal() if param is None else param
@@ -746,9 +753,35 @@ def _evaluator(engine, config, objective: Objective, n_dev: int):
     return _compile.jit(_devices.shard_batch(jax.vmap(row_loss), n_dev, (0, 0)))
 
 
+_SETTINGS = (Gains, GainSchedule, ContactGains)
+
+
+def _settings_batch(gains):
+    """``(batch, batched)``: ``gains`` as one pytree with a leading axis of settings, and whether
+    :func:`evaluate` was given several."""
+    if isinstance(gains, (list, tuple)):
+        kind = type(gains[0]) if gains else None
+        if kind not in _SETTINGS or not all(type(g) is kind for g in gains):
+            raise JaximpError("a list of gains must hold settings of one kind: jaximp.Gains, GainSchedule or ContactGains")
+        if kind is Gains and any(g.batch_shape for g in gains):
+            raise JaximpError("a list of gains holds unbatched settings; give a batch of Gains on its own instead")
+        try:
+            return jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x, float) for x in a]), *gains), True
+        except (ValueError, TypeError):
+            raise JaximpError("the settings in a list of gains must have one form: all diagonal or all full, "
+                              "schedules of the same length") from None
+    batch_shape = gains.batch_shape if isinstance(gains, Gains) else ()
+    if not isinstance(gains, _SETTINGS) or len(batch_shape) > 1:
+        raise JaximpError("gains must be jaximp.Gains (optionally with one leading axis of settings), a GainSchedule, "
+                          "ContactGains, or a list of settings of one kind")
+    if batch_shape:
+        return gains, True
+    return jax.tree_util.tree_map(lambda a: np.asarray(a, float)[None], gains), False
+
+
 def evaluate(
     scenarios: Sequence[Scenario] | Scenario,
-    gains: Gains,
+    gains,
     *,
     objective: Objective = Objective(),
     law: str = "jt",
@@ -764,27 +797,27 @@ def evaluate(
     Args:
       scenarios, objective, law, actuator, law_config, dt, substeps, devices: as in :func:`tune`
         (same default actuator, smooth saturation).
-      gains: :class:`jaximp.Gains`, unbatched or with one leading axis ``(G, 6)`` of settings.
+      gains: :class:`jaximp.Gains`, unbatched or with one leading axis ``(G, 6)`` of settings; a
+        :class:`jaximp.GainSchedule` or :class:`jaximp.schedule.ContactGains`; or a list of ``G``
+        settings of one of these kinds (e.g. random search over schedules), scored as one batch.
 
     Returns:
-      ``(S,)`` losses per scenario, or ``(G, S)`` for batched gains.
+      ``(S,)`` losses per scenario, or ``(G, S)`` for batched gains or a list.
 
     Example:
       >>> losses = evaluate(task.held_out, result.gains, objective=task.objective)   # doctest: +SKIP
     """
     scenarios = _scenario_list(scenarios, "evaluate")
-    if not isinstance(gains, Gains) or len(gains.batch_shape) > 1:
-        raise JaximpError("gains must be jaximp.Gains, optionally with one leading axis of settings")
+    batch, batched = _settings_batch(gains)
     if not isinstance(objective, Objective):
         raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, _, engine, row_inputs, _ = _setup(scenarios, law, actuator, law_config, dt, substeps)
     dtype = row_inputs[1].dtype
-    batch = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), gains if gains.batch_shape else
-                                   jax.tree_util.tree_map(lambda a: np.asarray(a)[None], gains))
-    n_gains = batch.batch_shape[0]
+    batch = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), batch)
+    n_gains = len(jax.tree_util.tree_leaves(batch)[0])
     n_dev, _, row_gains, _, inputs = _rows(n_gains, len(scenarios), row_inputs, devices, 1, dtype)
     rows = _evaluator(engine, config, objective, n_dev)
     values = np.asarray(rows(jax.tree_util.tree_map(lambda a: a[row_gains], batch), inputs), float)
     values = values[:n_gains * len(scenarios)].reshape(n_gains, len(scenarios))
-    return values if gains.batch_shape else values[0]
+    return values if batched else values[0]

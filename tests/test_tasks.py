@@ -9,6 +9,7 @@ import pytest
 import jaximp
 from jaximp import tasks
 from jaximp.errors import JaximpError
+from jaximp.schedule import ContactGains, GainSchedule
 
 
 @pytest.fixture(scope="session")
@@ -45,6 +46,32 @@ def test_evaluate_matches_simulate_and_the_objective(short_tasks, name, index):
     assert losses[0] != losses[1]
 
 
+@pytest.mark.parametrize("name", ["free_space", "contact"])
+def test_evaluate_scores_lists_of_schedules_and_contact_gains(short_tasks, name):
+    """A list of gain schedules (free space) or of contact-switched gains (contact) is one batch;
+    each row matches an independent simulate of that setting."""
+    task = short_tasks[name]
+    T = len(task.train[0].reference)
+    F_d = np.asarray(task.gains.F_d)
+    stiff = jaximp.Gains(K=[3e3, 3e3, 3e3, 300, 300, 300], B=[30, 30, 30, 3, 3, 3], F_d=F_d)
+    ramp = np.linspace(0.5, 2.0, T)[:, None]
+    if name == "free_space":
+        settings = [GainSchedule(K=ramp * np.asarray(stiff.K), B=np.tile(stiff.B, (T, 1)), F_d=F_d),
+                    GainSchedule(K=np.tile(task.gains.K, (T, 1)), B=np.tile(task.gains.B, (T, 1)), F_d=F_d)]
+    else:
+        soft = jaximp.Gains(K=[300.0] * 6, B=[30.0] * 3 + [3.0] * 3, F_d=F_d)
+        settings = [ContactGains(free=stiff, contact=soft, threshold=2.0, width=1.0),
+                    ContactGains(free=task.gains, contact=stiff, threshold=3.0, width=0.5)]
+    losses = task.evaluate(settings, held_out=False)
+    assert losses.shape == (2, len(task.train))
+    sc = task.train[1]
+    for setting, row in zip(settings, losses):
+        run = jaximp.simulate(sc.arm, sc.reference, setting, q0=sc.q0, f_ext=sc.f_ext, scene=sc.wall, actuator=task.actuator)
+        np.testing.assert_allclose(row[1], float(task.objective(run, F_d)), rtol=1e-4)
+    assert losses[0, 1] != losses[1, 1]
+    np.testing.assert_allclose(task.evaluate(settings[1], held_out=False), losses[1], rtol=1e-5)
+
+
 def test_evaluate_batches_settings_and_refuses_bad_input(short_tasks):
     task = short_tasks["free_space"]
     K = np.array([[100.0] * 3 + [10.0] * 3, [3e3] * 3 + [300.0] * 3])
@@ -64,6 +91,12 @@ def test_evaluate_batches_settings_and_refuses_bad_input(short_tasks):
         jaximp.evaluate(task.train, {"K": K})
     with pytest.raises(JaximpError, match="at least one scenario"):
         jaximp.evaluate([], task.gains)
+    with pytest.raises(JaximpError, match="settings of one kind"):
+        task.evaluate([task.gains, ContactGains(free=task.gains, contact=task.gains)])
+    with pytest.raises(JaximpError, match="settings of one kind"):
+        task.evaluate([])
+    with pytest.raises(JaximpError, match="one form"):
+        task.evaluate([task.gains, jaximp.Gains(K=np.diag(K[0]), B=np.diag(B[0]))])
     with pytest.raises(JaximpError, match="Task.train must be a non-empty"):
         tasks.Task("empty", (), task.held_out, task.objective, task.actuator, task.gains)
     with pytest.raises(JaximpError, match="draws must be a positive integer"):
