@@ -164,7 +164,9 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     simulate's run with the tuned gains, and the histories follow each generation's best."""
     sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     two = [sc, Scenario(planar, sc.reference, sc.gains, q0=Q0 + 0.02)]
-    result = tune(two, sc.gains, steps=8, population=12, seed=1)
+    # sigma pinned: from the default 0.5 this seed ends at the planar arm's edge of stability
+    # (K ~ 7e4), where float32 runs of the same gains differ by 3 % between programs.
+    result = tune(two, sc.gains, steps=8, population=12, seed=1, sigma=1.0)
     assert result.method == "cmaes" and result.grad_norm_history is None
     assert result.loss_history_all.shape == (8, 12) and result.steps == 8 and result.rollouts == 8 * 12 * 2
     np.testing.assert_array_equal(result.loss_history, result.loss_history_all.min(axis=1))
