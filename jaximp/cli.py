@@ -195,6 +195,7 @@ def _tune(args) -> int:
     from jaximp.tuning import tune
 
     task = None
+    plant = args.plant or "realistic"  # a task's plant is realistic too
     if args.task:
         given = [flag for flag, value in (("--dt", args.dt), ("--K-max", args.K_max), ("--B-max", args.B_max),
                                           ("--orientation-weight", args.orientation_weight), ("--plant", args.plant))
@@ -210,7 +211,7 @@ def _tune(args) -> int:
         # The realistic plant by default: on the ideal one stiffer is always better, so tuning runs
         # into the box's corner and a limp wrist costs nothing unless orientation counts (#14).
         scenarios = sc
-        actuator = Actuator.realistic(sc.arm) if args.plant != "ideal" else None
+        actuator = Actuator.realistic(sc.arm) if plant == "realistic" else None
         objective = Objective(position=1.0, orientation=default(args.orientation_weight, 1.0), torque_limit=10.0)
         box = param.Diagonal(K_bounds=(1.0, default(args.K_max, 1e5)), B_bounds=(0.01, default(args.B_max, 1e4)))
     gains0 = read_gains(args.gains) if args.gains else sc.gains
@@ -221,7 +222,6 @@ def _tune(args) -> int:
     optimizer = None  # tune's default
     if args.lr is not None:
         optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
-    plant = "realistic" if task else args.plant or "realistic"
     on = (f"task {args.task} ({len(task.train)} scenarios, {len(task.held_out)} held out)" if task else
           f"the default scenario, {plant} plant")
     print(f"jaximp tune: {sc.arm.name} on {on}, law {args.law}, {len(sc.reference)} steps per rollout, {args.method}, "
