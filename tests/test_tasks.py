@@ -95,6 +95,8 @@ def test_evaluate_batches_settings_and_refuses_bad_input(short_tasks):
         task.evaluate([task.gains, ContactGains(free=task.gains, contact=task.gains)])
     with pytest.raises(JaximpError, match="settings of one kind"):
         task.evaluate([])
+    with pytest.raises(JaximpError, match="a list of gains holds unbatched settings"):
+        task.evaluate([jaximp.Gains(K=K, B=B)])
     with pytest.raises(JaximpError, match="one form"):
         task.evaluate([task.gains, jaximp.Gains(K=np.diag(K[0]), B=np.diag(B[0]))])
     with pytest.raises(JaximpError, match="Task.train must be a non-empty"):
