@@ -90,6 +90,7 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
     x64 = bool(jax.config.jax_enable_x64)
     if tol is None:
         tol = 1e-9 if x64 else 2e-5
+    check_reach(arm, p_d, tol)
     q_init = np.asarray(arm.home if q_init is None else q_init, dtype=float)
     if q_init.shape != (arm.nv,):
         raise ValueError(f"q_init must have shape ({arm.nv},), got {q_init.shape}")
@@ -113,6 +114,38 @@ def solve_ik(arm: Arm, position, rotation_matrix=None, *, q_init=None, restarts:
         )
     candidates = np.flatnonzero(ok)
     return q[candidates[np.argmin(np.linalg.norm(q[candidates] - q_init, axis=1))]]
+
+
+def reach(arm: Arm) -> tuple[np.ndarray, float]:
+    """``(center (3,), radius)``: a ball the end-effector site cannot leave, whatever the joints.
+
+    The center is the first joint's anchor, which the fixed base holds still. A hinge keeps every
+    point's distance to its own anchor, so the distances from one joint's anchor to the next, and
+    from the last to the site, add up to a bound; a slide adds its travel (an unlimited slide makes
+    the radius infinite)."""
+    import mujoco
+
+    model, data = arm.mj_model, mujoco.MjData(arm.mj_model)
+    mujoco.mj_kinematics(model, data)
+    joints = [int(model.dof_jntid[i]) for i in range(arm.nv)]
+    points = [data.xanchor[j] for j in joints] + [data.site_xpos[arm.ee_site_id]]
+    radius = float(sum(np.linalg.norm(b - a) for a, b in zip(points[:-1], points[1:])))
+    for i, j in enumerate(joints):
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE:
+            radius += float(np.ptp(arm.joint_range[i]))
+    return data.xanchor[joints[0]].copy(), radius
+
+
+def check_reach(arm: Arm, position, tol: float = 0.0):
+    """Raise :class:`UnreachablePoseError` if ``position (3,)`` lies outside :func:`reach`'s ball
+    (by more than ``tol`` m): farther than the chain can stretch, which needs no search to tell."""
+    center, radius = reach(arm)
+    distance = float(np.linalg.norm(np.asarray(position, dtype=float)[:3] - center))
+    if distance > radius + tol:
+        raise UnreachablePoseError(
+            f"position {np.round(np.asarray(position, dtype=float)[:3], 4).tolist()} m is not reachable by {arm.name}: it lies "
+            f"{distance:.3g} m from the first joint's anchor, and the arm reaches at most {radius:.3g} m"
+        )
 
 
 def _binding(arm: Arm, q, lo, hi) -> str:

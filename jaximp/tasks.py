@@ -38,7 +38,7 @@ from jaximp.param import Diagonal
 from jaximp.scenario import Scenario
 from jaximp.scene import Wall
 from jaximp.errors import UnreachablePoseError
-from jaximp.ik import solve_ik
+from jaximp.ik import check_reach, solve_ik
 from jaximp.trajectory import concatenate, hold, quintic
 from jaximp import tuning
 
@@ -125,6 +125,7 @@ def _random_move(base: Scenario, rng, spread: float, length: float, turn: float)
         start = start0 + np.r_[rng.uniform(-spread, spread, 3), np.zeros(3)]
         direction = rng.normal(size=3)
         end = start + np.r_[length * direction / np.linalg.norm(direction), rng.uniform(-turn, turn, 3)]
+        check_reach(base.arm, end)  # before the start's search, which costs far more
         q0 = solve_ik(base.arm, start)
         solve_ik(base.arm, end, q_init=q0)
         return dataclasses.replace(base, reference=quintic(tuple(start), tuple(end), duration, _scenario.DT), q0=q0)

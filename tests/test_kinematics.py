@@ -116,7 +116,8 @@ def test_ik_accepts_a_pose_vector_in_float32(puma):
 @pytest.mark.parametrize(
     "args, kwargs, error, message",
     [
-        (([2.0, 0.0, 0.5, 0, 0, 0],), {}, jaximp.UnreachablePoseError, "is not reachable by puma560 within its joint limits"),
+        (([2.0, 0.0, 0.5, 0, 0, 0],), {}, jaximp.UnreachablePoseError,
+         r"\[2.0, 0.0, 0.5\] m is not reachable by puma560: it lies 2.06 m from the first joint's anchor, and the arm reaches at most 1.69 m"),
         (([0.5, 0.0, 0.5],), {}, ValueError, "give a \\(6,\\) pose"),
         (([0.5, 0.0, 0.5], np.ones((3, 3))), {}, ValueError, "proper rotation matrix"),
         (([0.5, 0.0, 0.5, 0, 0, 0],), {"q_init": np.zeros(5)}, ValueError, "q_init must have shape \\(6,\\)"),
@@ -125,6 +126,22 @@ def test_ik_accepts_a_pose_vector_in_float32(puma):
 def test_ik_bad_input(puma, args, kwargs, error, message):
     with pytest.raises(error, match=message):
         jaximp.solve_ik(puma, *args, **kwargs)
+
+
+@pytest.mark.parametrize("name", ["puma560", "planar2"])
+def test_reach_bounds_every_configuration(name):
+    """No configuration inside the limits takes the site out of the reach ball; the planar arm,
+    stretched out, touches its edge."""
+    from jaximp import ik
+
+    arm = jaximp.load_arm(name)
+    center, radius = ik.reach(arm)
+    lo, hi = ik._finite_range(arm)
+    qs = np.random.default_rng(0).uniform(lo, hi, size=(500, arm.nv))
+    distance = np.array([np.linalg.norm(arm.site_kinematics(q)[0] - center) for q in qs])
+    assert distance.max() <= radius + 1e-12
+    if name == "planar2":
+        np.testing.assert_allclose(np.linalg.norm(arm.site_kinematics(np.zeros(arm.nv))[0] - center), radius, rtol=1e-12)
 
 
 def test_ik_reaches_poses_against_the_joint_limits(puma, x64):

@@ -107,6 +107,9 @@ def test_evaluate_batches_settings_and_refuses_bad_input(short_tasks):
         tasks.payload(duration=0.0)
     with pytest.raises(JaximpError, match="factors must be"):
         tasks.profile(task, task.gains, factors=[1.0, -2.0])
+    # Out of the arm's reach: every draw is refused at once, not after 20 inverse-kinematics searches.
+    with pytest.raises(jaximp.UnreachablePoseError, match=r"no reachable move of 5.0 m .* in 20 draws; use a shorter length"):
+        tasks.free_space(draws=1, held_out=1, duration=0.1, length=5.0)
 
 
 def test_evaluate_in_float64(x64):
