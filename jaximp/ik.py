@@ -140,10 +140,11 @@ def check_reach(arm: Arm, position, tol: float = 0.0):
     """Raise :class:`UnreachablePoseError` if ``position (3,)`` lies outside :func:`reach`'s ball
     (by more than ``tol`` m): farther than the chain can stretch, which needs no search to tell."""
     center, radius = reach(arm)
-    distance = float(np.linalg.norm(np.asarray(position, dtype=float)[:3] - center))
+    p = np.asarray(position, dtype=float)[:3]
+    distance = float(np.linalg.norm(p - center))
     if distance > radius + tol:
         raise UnreachablePoseError(
-            f"position {np.round(np.asarray(position, dtype=float)[:3], 4).tolist()} m is not reachable by {arm.name}: it lies "
+            f"position {np.round(p, 4).tolist()} m is not reachable by {arm.name}: it lies "
             f"{distance:.3g} m from the first joint's anchor, and the arm reaches at most {radius:.3g} m"
         )
 
