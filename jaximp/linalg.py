@@ -19,6 +19,7 @@ import operator
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def unstack(x, axis: int = 0) -> list:
@@ -43,6 +44,21 @@ def is_constant(x) -> bool:
 # removes about half of a step's operations, forward and in every derivative.
 
 
+def _binary(lax_op, py_op, a, b):
+    """``a op b`` of two traced scalars, or of a traced scalar and a number, through lax's
+    primitive when their types agree: jnp's operators dispatch through a jitted function on every
+    call, which cost a fifth of tracing a rigid-body step's gradient. Other operands (weak types,
+    mixed shapes or dtypes) keep Python's operator and its promotion rules."""
+    ta, tb = getattr(a, "aval", None), getattr(b, "aval", None)
+    if ta is None and tb is not None and isinstance(a, float) and not tb.weak_type:
+        return lax_op(np.asarray(a, tb.dtype), b)
+    if tb is None and ta is not None and isinstance(b, float) and not ta.weak_type:
+        return lax_op(a, np.asarray(b, ta.dtype))
+    if ta is not None and tb is not None and ta.shape == tb.shape and ta.dtype == tb.dtype and not (ta.weak_type or tb.weak_type):
+        return lax_op(a, b)
+    return py_op(a, b)
+
+
 def mul(a, b):
     if is_constant(b):
         a, b = b, a
@@ -54,8 +70,13 @@ def mul(a, b):
         if a == 1:
             return b
         if a == -1:
-            return -b
-    return a * b
+            return neg(b)
+        a = float(a)
+    return _binary(jax.lax.mul, operator.mul, a, b)
+
+
+def _add(a, b):
+    return _binary(jax.lax.add, operator.add, a, b)
 
 
 def total(*terms):
@@ -64,18 +85,23 @@ def total(*terms):
     traced = [t for t in terms if not is_constant(t)]
     if not traced:
         return const
-    out = functools.reduce(operator.add, traced)
-    return out + const if const else out
+    out = functools.reduce(_add, traced)
+    return _add(out, const) if const else out
 
 
 def neg(a):
-    return -float(a) if is_constant(a) else -a
+    if is_constant(a):
+        return -float(a)
+    aval = getattr(a, "aval", None)
+    return jax.lax.neg(a) if aval is not None and not aval.weak_type else -a
 
 
 def minus(a, b):
     if is_constant(b):
         return total(a, -float(b))
-    return neg(b) if is_constant(a) and a == 0 else a - b
+    if is_constant(a):
+        return neg(b) if a == 0 else _binary(jax.lax.sub, operator.sub, float(a), b)
+    return _binary(jax.lax.sub, operator.sub, a, b)
 
 
 def cholesky(A):

@@ -63,7 +63,7 @@ def staged(fn, token, *args, tangent=None):
 
     xs = [leaves[i] for i in traced]
     shapes = jax.eval_shape(inner, *xs)
-    zeros = lambda *_: [jnp.zeros(s.shape, s.dtype) for s in shapes]  # noqa: E731
+    zeros = lambda *_: [jax.lax.full(s.shape, 0, s.dtype) for s in shapes]  # noqa: E731
 
     @jax.custom_jvp
     def run(token, *xs):
@@ -102,7 +102,8 @@ def staged(fn, token, *args, tangent=None):
 
         dxs = [tangents[1 + i] for i in floats]
         if stage_derivative and token is not None:
-            out, dout = jax.lax.cond(token, jvp, lambda *_: (zeros(), [zeros()[i] for i in float_out]), xs, dxs)
+            none = lambda *_: (lambda z: (z, [z[i] for i in float_out]))(zeros())  # noqa: E731
+            out, dout = jax.lax.cond(token, jvp, none, xs, dxs)
         else:
             out, dout = jvp(xs, dxs)
         full = [float0(s) for s in shapes]
