@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import gc
 import os
 import threading
 from pathlib import Path
@@ -67,6 +68,32 @@ def _tracing():
         _state.depth -= 1
 
 
+@contextlib.contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector paused: tracing a rollout's gradient makes millions of
+    short-lived objects, and the collector's passes over them took a sixth of the trace (the
+    contact task's gradient step: 11.7 s against 10.0 s paused)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _traced_by(fn, *contexts):
+    """``fn`` called inside the ``contexts`` (context manager factories)."""
+    @functools.wraps(fn)
+    def traced(*args, **kw):
+        with contextlib.ExitStack() as stack:
+            for context in contexts:
+                stack.enter_context(context())
+            return fn(*args, **kw)
+
+    return traced
+
+
 def jit(fn=None, **kwargs):
     """``jax.jit`` with jaximp's compiler options (decorator or call); see the module docstring.
 
@@ -77,16 +104,12 @@ def jit(fn=None, **kwargs):
         return functools.partial(jit, **kwargs)
     # Inside a foreign trace: one nested jit per derivative-staging choice (see
     # derivatives_staged), since JAX caches a nested jit's trace by its function
-    # and would hand the plain derivative made for jaximp's options to a default compile.
-    nested = {flag: jax.jit(functools.wraps(fn)(lambda *a, **k: fn(*a, **k)), **kwargs) for flag in (False, True)}
+    # and would hand the plain derivative made for jaximp's options to a default compile
+    # (each call of _traced_by is a new function).
+    nested = {flag: jax.jit(_traced_by(fn, _collector_paused), **kwargs) for flag in (False, True)}
     kwargs.setdefault("compiler_options", _compiler_options())
 
-    @functools.wraps(fn)
-    def traced_here(*args, **kw):
-        with _tracing():
-            return fn(*args, **kw)
-
-    compiled = jax.jit(traced_here, **kwargs)
+    compiled = jax.jit(_traced_by(fn, _tracing, _collector_paused), **kwargs)
 
     @functools.wraps(fn)
     def call(*args, **kw):
