@@ -2,7 +2,7 @@
 reverse mode with and without checkpointing, measured in one process; then the JAX idioms a user
 writes with ``simulate`` inside (time to the first result, mostly compilation, and a second call).
 
-  python -m benchmarks.gradient [--T 5000] [--B 1 64] [--idiom-T 300] [--precisions f32 f64]
+  python -m benchmarks.gradient [--T 5000] [--B 1 64] [--idiom-T 300] [--precisions f32 f64] [--idioms-only]
 
 Prints tables and writes benchmarks/results/gradient.json. Memory is XLA's own accounting of the
 compiled program (temporary buffers), read with ``compiled.memory_analysis()``.
@@ -40,16 +40,19 @@ def main():
     parser.add_argument("--engine", choices=["auto", "mjx", "chain"], default="auto")
     parser.add_argument("--idiom-T", type=int, default=300, help="steps of the run in the idiom rows")
     parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
+    parser.add_argument("--idioms-only", action="store_true", help="only the idiom table (the file's other rows are kept)")
     args = parser.parse_args()
-    results = []
-    for precision in args.precisions:
-        jax.config.update("jax_enable_x64", precision == "f64")
-        results += [dict(measure(args.T, B, args.engine), precision=precision) for B in args.B]
-    jax.config.update("jax_enable_x64", False)
+    path = Path(__file__).parent / "results" / "gradient.json"
+    saved = json.loads(path.read_text()) if args.idioms_only and path.exists() else {}
+    results = saved.get("runs", [])
+    if not args.idioms_only:
+        for precision in args.precisions:
+            jax.config.update("jax_enable_x64", precision == "f64")
+            results += [dict(measure(args.T, B, args.engine), precision=precision) for B in args.B]
+        jax.config.update("jax_enable_x64", False)
     rows = idioms(args.idiom_T)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "gradient.json").write_text(json.dumps({"T": args.T, "runs": results, "idioms": rows}, indent=2) + "\n")
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps({"T": saved.get("T", args.T), "runs": results, "idioms": rows}, indent=2) + "\n")
 
 
 def idioms(T):

@@ -289,6 +289,19 @@ def _rows(candidates: int, n_scenarios: int, row_inputs, devices, min_rows_per_d
     return n_dev, per_device, row // n_scenarios, weight, inputs
 
 
+def decay(steps_done: int, steps: int, elapsed: float = 0.0, compiled: float | None = None,
+          time_budget: float | None = None) -> float:
+    """The default optimiser's step multiplier: a cosine from 1 to 5 % over the run, as far along
+    as its ``steps`` or as the time its budget left once the step was compiled (``compiled`` s
+    into the run, ``elapsed`` now), whichever is further. With a budget the step so shrinks by
+    the budget's end however many steps fit; a schedule over ``steps`` alone stayed at its start
+    (on the contact task the best loss then stalled for the last 20 s of 60)."""
+    done = steps_done / steps
+    if time_budget is not None and compiled is not None and compiled < time_budget:
+        done = max(done, (elapsed - compiled) / (time_budget - compiled))
+    return 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
+
+
 @dataclasses.dataclass(frozen=True)
 class _Problem:
     """What both tuners share: the batched loss of candidates' unconstrained parameters, and the
@@ -322,6 +335,9 @@ class _Problem:
     def bar(self, done: int):
         return tqdm(total=self.steps, initial=done, desc="tune", unit="step", disable=not self.progress, file=sys.stderr)
 
+    def decay(self, steps_done: int, elapsed: float, compiled: float | None) -> float:
+        return decay(steps_done, self.steps, elapsed, compiled, self.time_budget)
+
     def done(self, steps_done: int, since_best: int, elapsed: float) -> bool:
         """Whether to stop before the next step: no improvement for ``patience`` steps, or the
         time budget spent (choosing the starts may spend it: one step is always made)."""
@@ -350,9 +366,10 @@ def _checked(gains):
     return type(gains)(K=gains.K, B=gains.B, F_d=gains.F_d)
 
 
-def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float):
+def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, scheduled: bool):
     """Multi-start gradient descent, ``elapsed`` s into the run (choosing the starts); returns the
-    winner's parameters and the histories."""
+    winner's parameters and the histories. ``scheduled``: scale the updates by :func:`decay`
+    (the default optimiser's schedule)."""
     n_dev, per_device, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
 
     def one_row(th, row, w):
@@ -384,12 +401,14 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float):
         run = _RunState.load(problem.save_to, problem.fingerprint, run)
     started = time.perf_counter() - run.elapsed
     bar = problem.bar(len(run.losses))
+    compiled = None  # when this call's first step returned
     for k in range(len(run.losses), problem.steps):
         if problem.done(k, run.since_best, run.elapsed):
             break
         current = run.theta
         gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
-        theta, run.opt_state, loss, norm, finite = step_fn(current, run.opt_state, jnp.asarray(run.scale, problem.dtype), inputs)
+        scale = run.scale * (problem.decay(k, run.elapsed, compiled) if scheduled else 1.0)
+        theta, run.opt_state, loss, norm, finite = step_fn(current, run.opt_state, jnp.asarray(scale, problem.dtype), inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
         run.nonfinite += int((~finite).sum())
         # The loss returned belongs to the parameters before this update.
@@ -415,6 +434,7 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float):
         run.Ks.append(K_now)
         run.Bs.append(B_now)
         run.elapsed = time.perf_counter() - started
+        compiled = run.elapsed if compiled is None else compiled
         if problem.save_to is not None and (k + 1) % problem.save_every == 0:
             run.save(problem.save_to, problem.fingerprint)
         bar.set_postfix(loss=f"{loss.min():.4g}", best=f"{run.best_loss.min():.4g}", grad=f"{norm[np.argmin(loss)]:.3g}", refresh=False)
@@ -580,8 +600,8 @@ def tune(
       steps: generations (CMA-ES) or update steps (gradient).
       time_budget: stop after the step during which this many seconds of tuning had passed
         (compilation included; a resumed run counts its earlier time), or at ``steps``, whichever
-        comes first. The default optimiser's schedule still spans ``steps``, so give a large
-        ``steps`` with a budget. The before/after runs of the result come after it.
+        comes first. The default optimiser's decay then ends with the budget (give a large
+        ``steps``). The before/after runs of the result come after it.
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
@@ -597,7 +617,8 @@ def tune(
         against 0.48 and 1.13 without, on the 1 s tasks it was behind at 60 s (free space 1.15
         against 1.12; contact 14.2 against 12.8, and no step at all within 60 s on one seed).
       optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
-        values) with a cosine decay to 5 % over ``steps``, after global-norm clipping at 100;
+        values) with a cosine decay to 5 % over ``steps`` or over the time budget left once the
+        step is compiled, whichever runs out first, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
       starts: gradient only, for unbatched ``gains0``: how many starts run at once (default
@@ -675,7 +696,9 @@ def tune(
     config, arm, engine, (refs, q0, dq0, f_ext, model), dt = _setup(scenarios, law, actuator, law_config, dt, substeps)
     param = Diagonal() if param is None else param
     if method == "gradient":
-        optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(DEFAULT_LR, steps, 0.05)))
+        # The default's decay follows the run's progress (steps or time budget) in _descend.
+        scheduled = optimizer is None
+        optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(DEFAULT_LR))
 
     gains_np = jax.tree_util.tree_map(np.asarray, gains0)
     if gains0.batch_shape:
@@ -729,7 +752,7 @@ def tune(
             leaves = [np.concatenate([a, a[0] + START_SPREAD * rng.normal(size=(more,) + a.shape[1:])]) for a in leaves]
             theta = jax.tree_util.tree_unflatten(treedef, leaves)
         out = _descend(problem, jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta), optimizer, starts,
-                       time.perf_counter() - started)
+                       time.perf_counter() - started, scheduled)
         batch = starts
     winner = out.pop("winner")
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))

@@ -397,3 +397,20 @@ def test_torque_rate_term_flags_chatter_and_has_a_correct_gradient(planar, x64):
     calm, ringing = (float(objectives.torque_rate(jaximp.simulate(planar, longer, jaximp.Gains(K=k, B=b), q0=Q0, actuator=delayed)))
                      for k, b in ((K, B), (K * 100, B * 0.2)))
     assert ringing > 10 * calm, (calm, ringing)
+
+
+def test_default_schedule_decays_over_the_steps_or_the_budget_left_after_compiling():
+    """Without a budget the default step follows the cosine over ``steps`` that the optimiser's
+    own schedule gave; with one it also falls from 1 once the step is compiled to 5 % at the
+    budget's end, whichever is further along."""
+    from jaximp.tuning import decay
+
+    cosine = jaximp.optim.cosine(1.0, 40, 0.05)
+    for k in (0, 10, 20, 40, 60):
+        assert decay(k, 40) == pytest.approx(float(cosine(k)), rel=1e-6)
+    assert decay(0, 10_000, elapsed=20.0, compiled=20.0, time_budget=60.0) == pytest.approx(1.0)
+    assert decay(5, 10_000, elapsed=40.0, compiled=20.0, time_budget=60.0) == pytest.approx(0.525)
+    assert decay(9, 10_000, elapsed=70.0, compiled=20.0, time_budget=60.0) == pytest.approx(0.05)
+    assert decay(30, 40, elapsed=25.0, compiled=20.0, time_budget=60.0) == pytest.approx(float(cosine(30)), rel=1e-6)
+    # Compiling spent the budget: the steps decide.
+    assert decay(10, 40, elapsed=70.0, compiled=65.0, time_budget=60.0) == pytest.approx(float(cosine(10)), rel=1e-6)
