@@ -50,9 +50,9 @@ def _binary(lax_op, py_op, a, b):
     call, which cost a fifth of tracing a rigid-body step's gradient. Other operands (weak types,
     mixed shapes or dtypes) keep Python's operator and its promotion rules."""
     ta, tb = getattr(a, "aval", None), getattr(b, "aval", None)
-    if ta is None and tb is not None and isinstance(a, float) and not tb.weak_type:
+    if ta is None and tb is not None and isinstance(a, float) and tb.dtype.kind == "f" and not tb.weak_type:
         return lax_op(np.asarray(a, tb.dtype), b)
-    if tb is None and ta is not None and isinstance(b, float) and not ta.weak_type:
+    if tb is None and ta is not None and isinstance(b, float) and ta.dtype.kind == "f" and not ta.weak_type:
         return lax_op(a, np.asarray(b, ta.dtype))
     if ta is not None and tb is not None and ta.shape == tb.shape and ta.dtype == tb.dtype and not (ta.weak_type or tb.weak_type):
         return lax_op(a, b)

@@ -62,3 +62,17 @@ def test_damped_inverse_stays_bounded_as_the_jacobian_loses_rank(s_min, seed):
     # the threshold, and at most about 1.07 / threshold as the smallest singular value goes to 0.
     gain = np.linalg.norm(J.T @ np.linalg.inv(J @ J.T + lam2 * np.eye(6)), 2)
     assert gain <= 1.1 / config.singular_threshold
+
+
+def test_scalar_helpers_keep_numpy_promotion():
+    """The scalar helpers take lax's primitives only where the types agree: a number times an
+    integer array still promotes to float, a weakly typed operand keeps its weak type, and
+    float32 stays float32 with x64 off."""
+    from jaximp.linalg import minus, mul, total
+
+    k = jnp.arange(3, dtype=jnp.int32)
+    assert mul(0.5, k).dtype.kind == "f" and np.allclose(mul(0.5, k), [0.0, 0.5, 1.0])
+    x = jnp.ones(3, jnp.float32)
+    assert mul(2.0, x).dtype == jnp.float32 and np.allclose(minus(1.0, mul(x, 3.0)), -2.0)
+    assert np.allclose(total(x, 2.0, x), 4.0) and total(x, 2.0, x).dtype == jnp.float32
+    assert mul(jnp.asarray(2.0), 3.0).weak_type
