@@ -102,7 +102,10 @@ def staged(fn, token, *args, tangent=None):
 
         dxs = [tangents[1 + i] for i in floats]
         if stage_derivative and token is not None:
-            none = lambda *_: (lambda z: (z, [z[i] for i in float_out]))(zeros())  # noqa: E731
+            def none(*_):
+                z = zeros()
+                return z, [z[i] for i in float_out]
+
             out, dout = jax.lax.cond(token, jvp, none, xs, dxs)
         else:
             out, dout = jvp(xs, dxs)

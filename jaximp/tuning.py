@@ -299,7 +299,7 @@ def decay(steps_done: int, steps: int, elapsed: float = 0.0, compiled: float | N
     done = steps_done / steps
     if time_budget is not None and compiled is not None and compiled < time_budget:
         done = max(done, (elapsed - compiled) / (time_budget - compiled))
-    return 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
+    return float(optim.cosine(1.0, 1.0, 0.05)(done))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,9 +334,6 @@ class _Problem:
 
     def bar(self, done: int):
         return tqdm(total=self.steps, initial=done, desc="tune", unit="step", disable=not self.progress, file=sys.stderr)
-
-    def decay(self, steps_done: int, elapsed: float, compiled: float | None) -> float:
-        return decay(steps_done, self.steps, elapsed, compiled, self.time_budget)
 
     def done(self, steps_done: int, since_best: int, elapsed: float) -> bool:
         """Whether to stop before the next step: no improvement for ``patience`` steps, or the
@@ -407,7 +404,7 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
             break
         current = run.theta
         gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
-        scale = run.scale * (problem.decay(k, run.elapsed, compiled) if scheduled else 1.0)
+        scale = run.scale * (decay(k, problem.steps, run.elapsed, compiled, problem.time_budget) if scheduled else 1.0)
         theta, run.opt_state, loss, norm, finite = step_fn(current, run.opt_state, jnp.asarray(scale, problem.dtype), inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
         run.nonfinite += int((~finite).sum())
