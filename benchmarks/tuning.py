@@ -1,4 +1,4 @@
-"""`jaximp.tune`'s two methods against random search, each under the same wall-clock budget
+"""`jaximp.tune`'s methods against random search, each under the same wall-clock budget
 (compilation included), on the same problems and losses, for several seeds.
 
   python -m benchmarks.tuning [--problems default free_space ...] [--gains diagonal full schedule]
@@ -20,9 +20,9 @@ Parameterisations, each starting from the original's gains:
 - ``contact`` (24, free-space and in-contact diagonal gains in the problem's box, blended on the
   measured contact force between 1 and 3 N, `param.ContactSwitch`), for the problems with contact;
   random search by two independent Latin hypercubes in the box, one per set.
-Methods: `jaximp.tune` with its defaults (CMA-ES), `jaximp.tune(method="gradient")` with its
-defaults, and random search, all scoring through jaximp's batched rollouts (`tune`'s rows;
-random search through `jaximp.evaluate`).
+Methods: `jaximp.tune` with its defaults (CMA-ES), `jaximp.tune(method="gradient")` and
+`jaximp.tune(method="hybrid")` with their defaults, and random search, all scoring through
+jaximp's batched rollouts (`tune`'s rows; random search through `jaximp.evaluate`).
 
 Prints, per problem and parameterisation, the median over seeds of the best loss at a quarter,
 half and all of the budget, and per seed when each method reached the best loss of the
@@ -33,6 +33,7 @@ tuning.png.
 
 import argparse
 import json
+import threading
 import time
 from pathlib import Path
 
@@ -50,7 +51,8 @@ from jaximp.objectives import Objective  # noqa: E402
 OUT = Path(__file__).parent / "results"
 BATCH = 256
 DERIVATIVE_FREE = ("cmaes", "random")
-LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "random": "random search"}
+LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "hybrid": 'tune(method="hybrid")',
+          "random": "random search"}
 KINDS = ("diagonal", "full", "schedule", "contact")
 
 
@@ -122,6 +124,11 @@ def run_tune(problem, space, budget, seed, method):
 
     jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
                 time_budget=budget, actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
+    # A hybrid run that ended before its gradient program compiled leaves that compilation
+    # running: let it finish before the next run starts its clock.
+    for thread in threading.enumerate():
+        if thread.name == "jaximp-gradient-compile":
+            thread.join()
     return curve
 
 

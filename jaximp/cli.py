@@ -216,9 +216,11 @@ def _tune(args) -> int:
         box = param.Diagonal(K_bounds=(1.0, default(args.K_max, 1e5)), B_bounds=(0.01, default(args.B_max, 1e4)))
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     if args.method == "cmaes" and (args.lr is not None or args.starts is not None):
-        raise JaximpError("--lr and --starts apply to --method gradient; CMA-ES takes --population")
+        raise JaximpError("--lr and --starts apply to --method gradient or hybrid; CMA-ES takes --population")
     if args.method == "gradient" and args.population is not None:
-        raise JaximpError("--population applies to --method cmaes")
+        raise JaximpError("--population applies to --method cmaes or hybrid")
+    if args.method == "hybrid" and args.resume:
+        raise JaximpError("--resume applies to --method cmaes or gradient: a hybrid run is not saved as it goes")
     optimizer = None  # tune's default
     if args.lr is not None:
         optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
@@ -234,14 +236,15 @@ def _tune(args) -> int:
         raise JaximpError(f"--resume: no saved run at {state}")
     result = tune(scenarios, gains0, method=args.method, objective=objective, steps=args.steps, optimizer=optimizer,
                   law=args.law, param=box, actuator=actuator, patience=args.patience, time_budget=args.time_budget,
-                  progress=True, save_to=state,
+                  progress=True, save_to=None if args.method == "hybrid" else state,
                   substeps=args.substeps, starts=args.starts, population=args.population)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
     history = {
         "method": result.method, "plant": plant, "loss": result.loss_history.tolist(),
-        "grad_norm": None if result.grad_norm_history is None else result.grad_norm_history.tolist(),
+        # null for a hybrid run's CMA-ES generations (NaN is not JSON)
+        "grad_norm": None if result.grad_norm_history is None else [None if np.isnan(v) else v for v in result.grad_norm_history.tolist()],
         "K": result.K_history.tolist(), "B": result.B_history.tolist(), "steps": result.steps,
         "rollouts": result.rollouts, "wall_time_s": result.wall_time, "nonfinite_gradients": result.nonfinite_gradients,
         "rms_position_error_before_m": before, "rms_position_error_after_m": after,
@@ -261,7 +264,7 @@ def _tune(args) -> int:
     result.before.save(out / "before.npz")
     result.after.save(out / "after.npz")
     print(f"RMS position error {before * 1e3:.4g} mm -> {after * 1e3:.4g} mm in {result.steps} steps ({result.wall_time:.1f} s)")
-    print(f"wrote gains.json, history.json, tune_state.npz, before.npz, after.npz and 3 figures to {out}/ "
+    print(f"wrote gains.json, history.json, {'' if args.method == 'hybrid' else 'tune_state.npz, '}before.npz, after.npz and 3 figures to {out}/ "
           f"(jaximp animate {out}/before.npz {out}/after.npz shows them side by side)")
     return 0
 
@@ -409,9 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     tun = sub.add_parser("tune", help="tune K and B on the default scenario, by CMA-ES (default) or gradient descent")
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
-    tun.add_argument("--method", choices=["cmaes", "gradient"], default="cmaes",
-                     help="CMA-ES on batched rollouts from a grid of K and B scales (default: lowest on 10 of the README's 13 tuning problems) or gradient descent")
-    tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient) (default 100)")
+    tun.add_argument("--method", choices=["cmaes", "gradient", "hybrid"], default="cmaes",
+                     help="CMA-ES on batched rollouts from a grid of K and B scales (default: lowest on 10 of the README's 13 tuning "
+                          "problems at 60 s), gradient descent, or CMA-ES then gradient descent from its best (ahead at 180 s on 42 parameters)")
+    tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient), or both (hybrid) (default 100)")
     tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
                      help="gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")

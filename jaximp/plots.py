@@ -241,9 +241,10 @@ def loss_curve(tuned):
         ax2 = ax.twinx()
         ax2.semilogy(np.arange(1, tuned.steps + 1), tuned.grad_norm_history, color="0.6", lw=0.8, label="|gradient|")
         ax2.set_ylabel("gradient norm")
-    ax.set_xlabel("generation" if tuned.method == "cmaes" else "step")
-    ax.set_ylabel("loss" if tuned.method == "gradient" else "loss of the generation's best")
-    ax.set_title(f"Gain tuning ({tuned.method}): loss per {'generation' if tuned.method == 'cmaes' else 'step'}")
+    unit = {"cmaes": "generation", "gradient": "step", "hybrid": "CMA-ES generation, then gradient step"}[tuned.method]
+    ax.set_xlabel(unit)
+    ax.set_ylabel({"cmaes": "loss of the generation's best", "gradient": "loss", "hybrid": "loss of the best candidate or start"}[tuned.method])
+    ax.set_title(f"Gain tuning ({tuned.method}): loss per {'step' if tuned.method == 'hybrid' else unit}")
     ax.legend(loc="upper right")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()

@@ -1,5 +1,5 @@
-"""``tune``: impedance gains tuned through the whole closed-loop rollout, by CMA-ES (the default)
-or by gradient descent.
+"""``tune``: impedance gains tuned through the whole closed-loop rollout, by CMA-ES (the default),
+by gradient descent, or by both in turn (``method="hybrid"``).
 
 Both search the unconstrained parameters of a parameterisation (:mod:`jaximp.param`) and score a
 candidate by the objective averaged over a batch of scenarios. Every (candidate, scenario) pair is
@@ -11,10 +11,12 @@ differentiates the batch for several starts at once, rematerialising each step i
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import math
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Sequence
@@ -48,13 +50,15 @@ class TuneResult:
     """Outcome of :func:`tune`.
 
     Attributes:
-      method: ``"cmaes"`` or ``"gradient"``.
+      method: ``"cmaes"``, ``"gradient"`` or ``"hybrid"``.
       gains: the best gains found (lowest loss seen).
       params: their unconstrained parameters.
       loss_history: ``(steps,)`` per step: the loss of the best start (gradient), or of the
         generation's best candidate (CMA-ES); ``(steps, starts)`` or ``(steps, population)`` in
-        ``loss_history_all``.
-      grad_norm_history: ``(steps,)`` global gradient norm per step (best start); None for CMA-ES.
+        ``loss_history_all`` (hybrid: CMA-ES's generations, then the gradient's steps, each row
+        ``starts`` wide: a generation's best ``starts`` candidates, sorted).
+      grad_norm_history: ``(steps,)`` global gradient norm per step (best start); None for CMA-ES,
+        NaN in a hybrid run's CMA-ES generations.
       K_history, B_history: ``(steps, 6)`` diagonals of the gains behind ``loss_history`` (of a
         :class:`jaximp.schedule.GainSchedule`, their means over the run; of
         :class:`jaximp.schedule.ContactGains`, the free-space gains').
@@ -106,7 +110,7 @@ DEFAULT_LR = 0.5
 DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
-METHODS = ("cmaes", "gradient")
+METHODS = ("cmaes", "gradient", "hybrid")
 # CMA-ES's initial step size in the parameterisation's unconstrained values, from gains0. On the
 # realistic plant over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal
 # gains, 0.114 and 0.113 on 42 Cholesky parameters) but 1.0 was ahead at 15 s (0.43 against 1.32).
@@ -363,10 +367,9 @@ def _checked(gains):
     return type(gains)(K=gains.K, B=gains.B, F_d=gains.F_d)
 
 
-def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, scheduled: bool):
-    """Multi-start gradient descent, ``elapsed`` s into the run (choosing the starts); returns the
-    winner's parameters and the histories. ``scheduled``: scale the updates by :func:`decay`
-    (the default optimiser's schedule)."""
+def _descent_step(problem: _Problem, optimizer, starts: int):
+    """``(step, inputs)``: the jitted multi-start update ``step(theta, opt_state, scale, inputs) ->
+    (theta, opt_state, loss, grad norm, finite)`` (one entry per start) and its row inputs."""
     n_dev, per_device, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
 
     def one_row(th, row, w):
@@ -391,7 +394,35 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
         th, state, norm, finite = jax.vmap(apply)(th, state, scale, grads)
         return th, state, loss, norm, finite
 
-    step_fn = _compile.jit(update)
+    return _compile.jit(update), inputs
+
+
+def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int) -> concurrent.futures.Future:
+    """The gradient step (:func:`_descent_step`) for ``theta``'s shapes, traced and compiled on a
+    thread of its own, so that other work goes on meanwhile: beside a sweep loop on this 2-core
+    machine the sweeps kept their pace and the compilation took 1.5x as long (9 s of tracing, 32 s
+    in all, against 21 s alone). A run that ends first leaves the thread to finish (XLA's
+    compilation cannot be stopped; the interpreter waits for it at exit)."""
+    future = concurrent.futures.Future()
+
+    def build():
+        try:
+            step, inputs = _descent_step(problem, optimizer, starts)
+            scale = jnp.ones(starts, problem.dtype)
+            future.set_result((step.lower(theta, jax.vmap(optimizer.init)(theta), scale, inputs).compile(), inputs))
+        except BaseException as error:  # noqa: BLE001  (raised again by future.result())
+            future.set_exception(error)
+
+    threading.Thread(target=build, name="jaximp-gradient-compile").start()
+    return future
+
+
+def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, scheduled: bool, step=None):
+    """Multi-start gradient descent, ``elapsed`` s into the run (choosing the starts); returns the
+    winner's parameters and the histories. ``scheduled``: scale the updates by :func:`decay`
+    (the default optimiser's schedule). ``step``: ``(step, inputs)`` of :func:`_descent_step`,
+    compiled already, or None to make it here."""
+    step_fn, inputs = _descent_step(problem, optimizer, starts) if step is None else step
     run = _RunState(theta=theta, opt_state=jax.vmap(optimizer.init)(theta), best_theta=theta,
                     best_loss=np.full(starts, np.inf), scale=np.ones(starts), elapsed=elapsed)
     if problem.resuming:
@@ -465,10 +496,11 @@ def _batch_loss(problem: _Problem, theta0, n: int):
     return lambda xs: np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float), x0, unravel
 
 
-def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int, first):
+def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, until=None):
     """CMA-ES on the flattened unconstrained parameters, one generation per batch of rollouts. The
     first generation is ``first`` ``(population, P)`` when given (:func:`_scale_grid`), and CMA-ES
-    starts from its best; otherwise from ``theta0``."""
+    starts from its best; otherwise from ``theta0``. ``until()``, if given, ends the run before a
+    generation when it says True (one generation is always made)."""
     from cmaes import CMA
 
     evaluate, x0, unravel = _batch_loss(problem, theta0, population)
@@ -516,7 +548,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     started = time.perf_counter() - elapsed
     bar = problem.bar(len(values_all))
     for k in range(len(values_all), problem.steps):
-        if problem.done(k, since_best, elapsed):
+        if problem.done(k, since_best, elapsed) or (k and until is not None and until()):
             break
         xs = candidates()
         values = evaluate(xs)
@@ -543,7 +575,50 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(candidates[winner], problem.dtype)))
     return dict(winner=0, params=params, loss_history=losses[np.arange(len(leader)), leader], loss_history_all=losses,
                 grad_norm_history=None, K_history=K_history, B_history=B_history, nonfinite_gradients=0,
-                rejected_steps=0, wall_time=elapsed)
+                rejected_steps=0, wall_time=elapsed, candidates=candidates, unravel=unravel)
+
+
+def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer, starts: int,
+            scheduled: bool):
+    """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then
+    multi-start gradient descent (:func:`_descend`) from the ``starts`` best distinct candidates
+    CMA-ES scored, for the steps and time left. Returns :func:`_descend`'s dict over both phases
+    (``generations``: how many steps were CMA-ES's)."""
+    started = time.perf_counter()
+    template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), problem.dtype), theta0)
+    pending = []
+
+    def compiled():
+        # Started after the first generation, so that CMA-ES's own compilation (and its first
+        # result) does not share the machine with it.
+        if not pending:
+            pending.append(_compiled_in_background(problem, template, optimizer, starts))
+        return pending[0]
+
+    found = _evolve(problem, theta0, population, sigma, seed, first, until=lambda: compiled().done())
+    candidates, unravel = found.pop("candidates"), found.pop("unravel")
+    generations = len(found["loss_history"])
+    elapsed = time.perf_counter() - started
+    values = found["loss_history_all"]
+    # The best starts of each generation, so that both phases have one row per start.
+    top = np.sort(values, axis=1)[:, :starts]
+    top = np.pad(top, ((0, 0), (0, starts - top.shape[1])), constant_values=np.nan)
+    found.update(loss_history_all=top, grad_norm_history=np.full(generations, np.nan), generations=generations)
+    if generations >= problem.steps or (problem.time_budget is not None and elapsed >= problem.time_budget):
+        return found
+    flat, xs = values.reshape(-1), candidates.reshape(-1, candidates.shape[-1])
+    distinct = np.unique(xs, axis=0, return_index=True)[1]
+    best = distinct[np.argsort(np.where(np.isfinite(flat), flat, np.inf)[distinct], kind="stable")][:starts]
+    best = np.resize(best, starts)  # fewer distinct candidates than starts: some start twice
+    theta = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[unravel(jnp.asarray(xs[i], problem.dtype)) for i in best])
+    found_best = float(np.nanmin(np.where(np.isfinite(flat), flat, np.nan))) if np.isfinite(flat).any() else np.inf
+    rest = dataclasses.replace(problem, steps=problem.steps - generations,
+                               report=lambda step, total, best: problem.report(generations + step, problem.steps, min(best, found_best)))
+    refined = _descend(rest, theta, optimizer, starts, elapsed, scheduled, step=compiled().result())
+    merged = {k: np.concatenate([found[k], refined[k]]) for k in
+              ("loss_history", "loss_history_all", "grad_norm_history", "K_history", "B_history")}
+    better = float(np.min(refined["loss_history_all"])) < found_best
+    return dict(refined, **merged, winner=0, params=refined["params"] if better else found["params"], generations=generations)
 
 
 def tune(
@@ -592,9 +667,14 @@ def tune(
         axis ``(S, 6)`` runs ``S`` starts at once and the best is returned.
       method: ``"cmaes"``: CMA-ES (the ``cmaes`` package) on the parameterisation's unconstrained
         values, each generation of ``population`` candidates one batch of rollouts, no
-        derivatives; ``"gradient"``: multi-start gradient descent through the rollout.
+        derivatives; ``"gradient"``: multi-start gradient descent through the rollout;
+        ``"hybrid"``: CMA-ES from the scale grid while the gradient step compiles on another
+        thread, then gradient descent from the ``starts`` best distinct candidates CMA-ES scored
+        (its other options as for each; no ``save_to``). Measured against the default (README,
+        "Tuning benchmark"): behind it at 60 s, when the gradient had not compiled in time on
+        this 2-core machine, and ahead of it at 180 s on 42 parameters, where CMA-ES stalls.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
-      steps: generations (CMA-ES) or update steps (gradient).
+      steps: generations (CMA-ES) or update steps (gradient), or both together (hybrid).
       time_budget: stop after the step during which this many seconds of tuning had passed
         (compilation included; a resumed run counts its earlier time), or at ``steps``, whichever
         comes first. The default optimiser's decay then ends with the budget (give a large
@@ -613,15 +693,15 @@ def tune(
         compilation of its own: on the 5 s default move of the tuning benchmark it ended at 0.377
         against 0.48 and 1.13 without, on the 1 s tasks it was behind at 60 s (free space 1.15
         against 1.12; contact 14.2 against 12.8, and no step at all within 60 s on one seed).
-      optimizer: gradient only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
+      optimizer: gradient (and hybrid) only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
         values) with a cosine decay to 5 % over ``steps`` or over the time budget left once the
         step is compiled, whichever runs out first, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
-      starts: gradient only, for unbatched ``gains0``: how many starts run at once (default
+      starts: gradient (and hybrid) only, for unbatched ``gains0``: how many starts run at once (default
         ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
         unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``), or
-        with ``scale_grid`` the grid's best.
+        with ``scale_grid`` the grid's best (hybrid: CMA-ES's best).
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
@@ -670,29 +750,34 @@ def tune(
     if method == "cmaes":
         given = [name for name, value in gradient_only.items() if value is not None]
         if given or gains0.batch_shape:
-            raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' only; CMA-ES "
-                              "searches around one gains0 with population= candidates per generation")
+            raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' or 'hybrid' only; "
+                              "CMA-ES searches around one gains0 with population= candidates per generation")
+    elif method == "gradient" and (population is not None or sigma is not None):
+        raise JaximpError("population and sigma apply to method='cmaes' or 'hybrid' only")
+    if method != "cmaes":
+        starts = DEFAULT_STARTS if starts is None else starts
+        if not (isinstance(starts, int) and starts >= 1):
+            raise JaximpError(f"starts must be a positive integer, got {starts!r}")
+    if method != "gradient":
         if not (population is None or (isinstance(population, int) and population >= 2)):
             raise JaximpError(f"population must be an integer >= 2, got {population!r}")
         if not (sigma is None or (isinstance(sigma, (int, float)) and 0 < sigma < np.inf)):
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
-    else:
-        if population is not None or sigma is not None:
-            raise JaximpError("population and sigma apply to method='cmaes' only")
-        starts = DEFAULT_STARTS if starts is None else starts
-        if not (isinstance(starts, int) and starts >= 1):
-            raise JaximpError(f"starts must be a positive integer, got {starts!r}")
-    scale_grid = method == "cmaes" if scale_grid is None else scale_grid
+    if method == "hybrid" and gains0.batch_shape:
+        raise JaximpError("method='hybrid' searches around one gains0 (its gradient starts are CMA-ES's best candidates)")
+    if method == "hybrid" and save_to is not None:
+        raise JaximpError("save_to is not supported by method='hybrid' yet; use method='cmaes' or 'gradient' to save and resume")
+    scale_grid = method != "gradient" if scale_grid is None else scale_grid
     if not isinstance(scale_grid, bool):
         raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
     if scale_grid and gains0.batch_shape:
         raise JaximpError("scale_grid searches around one gains0; a batch of gains0 is the starts themselves")
-    if method == "cmaes" and sigma is None:
+    if method != "gradient" and sigma is None:
         sigma = GRID_SIGMA if scale_grid else DEFAULT_SIGMA
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, arm, engine, (refs, q0, dq0, f_ext, model), dt = _setup(scenarios, law, actuator, law_config, dt, substeps)
     param = Diagonal() if param is None else param
-    if method == "gradient":
+    if method != "cmaes":
         # The default's decay follows the run's progress (steps or time budget) in _descend.
         scheduled = optimizer is None
         optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(DEFAULT_LR))
@@ -728,7 +813,15 @@ def tune(
         population = default_population(n_params) if population is None else population
         grid = _scale_grid(param, gains_np, population) if scale_grid else None
         out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid)
-        batch = population
+        del out["candidates"], out["unravel"]
+        rollouts = len(out["loss_history"]) * population
+    elif method == "hybrid":
+        population = default_population(n_params) if population is None else population
+        grid = _scale_grid(param, gains_np, population) if scale_grid else None
+        out = _hybrid(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid,
+                      optimizer, starts, scheduled)
+        generations = out.pop("generations")
+        rollouts = generations * population + (len(out["loss_history"]) - generations) * starts
     else:
         started = time.perf_counter()
         if scale_grid and not problem.resuming:
@@ -750,7 +843,7 @@ def tune(
             theta = jax.tree_util.tree_unflatten(treedef, leaves)
         out = _descend(problem, jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta), optimizer, starts,
                        time.perf_counter() - started, scheduled)
-        batch = starts
+        rollouts = len(out["loss_history"]) * starts
     winner = out.pop("winner")
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))
     tuned = _checked(tuned)
@@ -759,7 +852,7 @@ def tune(
     run = lambda g: simulate(first_arm, first.reference, g, q0=np.asarray(q0[0]), law=law, f_ext=first.f_ext, scene=first.wall, actuator=actuator, dt=dt, law_config=law_config, engine=config.engine, substeps=substeps).numpy()  # noqa: E731
     steps_run = len(out["loss_history"])
     return TuneResult(method=method, gains=tuned, before=run(start_gains[winner] if gains0.batch_shape else gains_np),
-                      after=run(tuned), steps=steps_run, rollouts=steps_run * len(scenarios) * batch + extra_rollouts, **out)
+                      after=run(tuned), steps=steps_run, rollouts=rollouts * len(scenarios) + extra_rollouts, **out)
 
 
 @functools.lru_cache(maxsize=16)

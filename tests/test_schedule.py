@@ -103,7 +103,7 @@ def test_schedule_gradient_matches_finite_differences(planar, x64):
     assert abs(float(fd) - ad) <= 1e-4 * abs(ad), (float(fd), ad)
 
 
-@pytest.mark.parametrize("method", jaximp.tuning.METHODS)
+@pytest.mark.parametrize("method", ["cmaes", "gradient"])
 def test_tune_improves_a_schedule(planar, method):
     ref = planar_reference(planar, 0.2)
     sc = Scenario(planar, ref, GAINS, q0=Q0)

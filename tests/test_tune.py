@@ -197,12 +197,32 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
-@pytest.mark.parametrize("method", ["cmaes", "gradient"])
+def test_hybrid_refines_cmaes_best_candidates_by_gradient_descent(planar):
+    """method="hybrid": CMA-ES generations, then gradient steps from CMA-ES's best distinct
+    candidates. Patience ends each phase after two steps (no improvement by half), so the switch
+    does not depend on when the gradient program finished compiling."""
+    sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    result = tune(sc, sc.gains, method="hybrid", steps=10, population=6, starts=3, patience=1, min_improvement=0.5, seed=1)
+    assert result.method == "hybrid" and result.steps == 4 and result.rollouts == 2 * 6 + 2 * 3
+    assert result.loss_history_all.shape == (4, 3) and result.K_history.shape == (4, 6)
+    assert np.all(np.isnan(result.grad_norm_history[:2])) and np.all(np.isfinite(result.grad_norm_history[2:]))
+    # The gradient's starts are the best candidates CMA-ES scored, best first (scored again by
+    # the gradient's program: float32 differences).
+    best, starts = np.min(result.loss_history_all[:2]), result.loss_history_all[2]
+    assert starts[0] == pytest.approx(best, rel=1e-4) and np.all(np.diff(starts) >= -1e-4 * starts[1:])
+    assert result.loss_history.min() <= best * (1 + 1e-4)
+    objective = Objective()
+    alone = float(objective(jaximp.simulate(planar, sc.reference, result.gains, q0=Q0, actuator=jaximp.Actuator(saturation="smooth")),
+                            result.gains.F_d))
+    np.testing.assert_allclose(alone, result.loss_history.min(), rtol=1e-4)
+
+
+@pytest.mark.parametrize("method", ["cmaes", "gradient", "hybrid"])
 def test_time_budget_stops_after_the_step_that_spends_it(planar, method):
     """A budget shorter than any step: the first step (which compiles) spends it, so the run
     stops there; the result is complete, with its before/after runs."""
     sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
-    options = {"population": 4} if method == "cmaes" else {"starts": 1}
+    options = {"cmaes": {"population": 4}, "gradient": {"starts": 1}, "hybrid": {"population": 4, "starts": 1}}[method]
     result = tune(sc, sc.gains, method=method, steps=50, time_budget=1e-6, **options)
     assert result.steps == 1 and len(result.loss_history) == 1 and result.after.q.shape == result.before.q.shape
     with pytest.raises(JaximpError, match="time_budget must be a positive number of seconds"):
@@ -253,13 +273,19 @@ def test_tune_bad_input(planar):
     with pytest.raises(JaximpError, match="method must be one of"):
         tune(sc, sc.gains, method="adam")
     for options in ({"optimizer": jaximp.optim.adam(0.1)}, {"starts": 4}, {"truncation": 10}):
-        with pytest.raises(JaximpError, match=f"{next(iter(options))} applies to method='gradient' only"):
+        with pytest.raises(JaximpError, match=f"{next(iter(options))} applies to method='gradient' or 'hybrid' only"):
             tune(sc, sc.gains, **options)
     batch = jaximp.Gains(K=np.full((2, 6), 50.0), B=np.full((2, 6), 5.0))
-    with pytest.raises(JaximpError, match="a batch of gains0 applies to method='gradient' only"):
+    with pytest.raises(JaximpError, match="a batch of gains0 applies to method='gradient' or 'hybrid' only"):
         tune(sc, batch)
-    with pytest.raises(JaximpError, match="population and sigma apply to method='cmaes' only"):
+    with pytest.raises(JaximpError, match="population and sigma apply to method='cmaes' or 'hybrid' only"):
         tune(sc, sc.gains, method="gradient", population=8)
+    with pytest.raises(JaximpError, match="method='hybrid' searches around one gains0"):
+        tune(sc, batch, method="hybrid")
+    with pytest.raises(JaximpError, match="save_to is not supported by method='hybrid'"):
+        tune(sc, sc.gains, method="hybrid", save_to="state.npz")
+    with pytest.raises(JaximpError, match="population must be an integer >= 2"):
+        tune(sc, sc.gains, method="hybrid", population=1)
     with pytest.raises(JaximpError, match="scale_grid must be True or False"):
         tune(sc, sc.gains, scale_grid="yes")
     with pytest.raises(JaximpError, match="a batch of gains0 is the starts themselves"):
@@ -273,7 +299,7 @@ def test_tune_bad_input(planar):
             tune(sc, sc.gains, devices=devices)
 
 
-@pytest.mark.parametrize("method", jaximp.tuning.METHODS)
+@pytest.mark.parametrize("method", ["cmaes", "gradient"])
 def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path, method):
     """A run killed (SIGKILL) after step 4 of 6 resumes from its last save (step 4) and ends with
     the same histories and gains as an uninterrupted run; a different run refuses the file."""
