@@ -120,6 +120,9 @@ DEFAULT_SIGMA = 1.0
 # parameters of the default move, 0.89x on contact-switched gains (where 1.0 had stalled after the
 # grid) and within 1 % on the other four.
 GRID_SIGMA = 0.5
+# method="hybrid" leaves CMA-ES after this fraction of the run at the earliest. On free space with
+# 42 parameters (180 s) CMA-ES's best had levelled off by then, and the gradient took it lower.
+HYBRID_SWITCH = 0.5
 
 
 def default_population(n_params: int) -> int:
@@ -499,8 +502,8 @@ def _batch_loss(problem: _Problem, theta0, n: int):
 def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, until=None):
     """CMA-ES on the flattened unconstrained parameters, one generation per batch of rollouts. The
     first generation is ``first`` ``(population, P)`` when given (:func:`_scale_grid`), and CMA-ES
-    starts from its best; otherwise from ``theta0``. ``until()``, if given, ends the run before a
-    generation when it says True (one generation is always made)."""
+    starts from its best; otherwise from ``theta0``. ``until(generations done, elapsed s)``, if
+    given, ends the run before a generation when it says True (one generation is always made)."""
     from cmaes import CMA
 
     evaluate, x0, unravel = _batch_loss(problem, theta0, population)
@@ -548,7 +551,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     started = time.perf_counter() - elapsed
     bar = problem.bar(len(values_all))
     for k in range(len(values_all), problem.steps):
-        if problem.done(k, since_best, elapsed) or (k and until is not None and until()):
+        if problem.done(k, since_best, elapsed) or (k and until is not None and until(k, elapsed)):
             break
         xs = candidates()
         values = evaluate(xs)
@@ -580,7 +583,8 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
 
 def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer, starts: int,
             scheduled: bool):
-    """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then
+    """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then, once it
+    is compiled and ``HYBRID_SWITCH`` of the steps or time budget is spent (or CMA-ES stalls),
     multi-start gradient descent (:func:`_descend`) from the ``starts`` best distinct candidates
     CMA-ES scored, for the steps and time left. Returns :func:`_descend`'s dict over both phases
     (``generations``: how many steps were CMA-ES's)."""
@@ -595,7 +599,13 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
             pending.append(_compiled_in_background(problem, template, optimizer, starts))
         return pending[0]
 
-    found = _evolve(problem, theta0, population, sigma, seed, first, until=lambda: compiled().done())
+    def switch(generations, elapsed):
+        # Half the run at least to CMA-ES, so that the switch does not hang on how fast the
+        # gradient compiled (from JAX's persistent cache: at once).
+        spent = max(generations / problem.steps, elapsed / problem.time_budget if problem.time_budget else 0.0)
+        return compiled().done() and spent >= HYBRID_SWITCH
+
+    found = _evolve(problem, theta0, population, sigma, seed, first, until=switch)
     candidates, unravel = found.pop("candidates"), found.pop("unravel")
     generations = len(found["loss_history"])
     elapsed = time.perf_counter() - started
@@ -669,8 +679,8 @@ def tune(
         values, each generation of ``population`` candidates one batch of rollouts, no
         derivatives; ``"gradient"``: multi-start gradient descent through the rollout;
         ``"hybrid"``: CMA-ES from the scale grid while the gradient step compiles on another
-        thread, then gradient descent from the ``starts`` best distinct candidates CMA-ES scored
-        (its other options as for each; no ``save_to``). Measured against the default (README,
+        thread, then, from half the steps or budget on, gradient descent from the ``starts`` best
+        distinct candidates CMA-ES scored (its other options as for each; no ``save_to``). Measured against the default (README,
         "Tuning benchmark"): behind it at 60 s, when the gradient had not compiled in time on
         this 2-core machine, and ahead of it at 180 s on 42 parameters, where CMA-ES stalls.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
