@@ -219,8 +219,6 @@ def _tune(args) -> int:
         raise JaximpError("--lr and --starts apply to --method gradient or hybrid; CMA-ES takes --population")
     if args.method == "gradient" and args.population is not None:
         raise JaximpError("--population applies to --method cmaes or hybrid")
-    if args.method == "hybrid" and args.resume:
-        raise JaximpError("--resume applies to --method cmaes or gradient: a hybrid run is not saved as it goes")
     optimizer = None  # tune's default
     if args.lr is not None:
         optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
@@ -236,7 +234,7 @@ def _tune(args) -> int:
         raise JaximpError(f"--resume: no saved run at {state}")
     result = tune(scenarios, gains0, method=args.method, objective=objective, steps=args.steps, optimizer=optimizer,
                   law=args.law, param=box, actuator=actuator, patience=args.patience, time_budget=args.time_budget,
-                  progress=True, save_to=None if args.method == "hybrid" else state,
+                  progress=True, save_to=state,
                   substeps=args.substeps, starts=args.starts, population=args.population)
     out.mkdir(parents=True, exist_ok=True)
     write_gains(out / "gains.json", result.gains)
@@ -264,7 +262,7 @@ def _tune(args) -> int:
     result.before.save(out / "before.npz")
     result.after.save(out / "after.npz")
     print(f"RMS position error {before * 1e3:.4g} mm -> {after * 1e3:.4g} mm in {result.steps} steps ({result.wall_time:.1f} s)")
-    print(f"wrote gains.json, history.json, {'' if args.method == 'hybrid' else 'tune_state.npz, '}before.npz, after.npz and 3 figures to {out}/ "
+    print(f"wrote gains.json, history.json, tune_state.npz, before.npz, after.npz and 3 figures to {out}/ "
           f"(jaximp animate {out}/before.npz {out}/after.npz shows them side by side)")
     return 0
 

@@ -591,6 +591,12 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     started = time.perf_counter()
     template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), problem.dtype), theta0)
     pending = []
+    # CMA-ES's generations are saved in save_to, the gradient's steps beside it; a gradient file
+    # without its CMA-ES file is left from an older run.
+    gradient_file = None if problem.save_to is None else problem.save_to.with_name(problem.save_to.stem + ".gradient.npz")
+    descending = problem.resuming and gradient_file.exists()
+    if gradient_file is not None and not problem.resuming:
+        gradient_file.unlink(missing_ok=True)
 
     def compiled():
         # Started after the first generation, so that CMA-ES's own compilation (and its first
@@ -602,6 +608,8 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     def switch(generations, elapsed):
         # Half the run at least to CMA-ES, so that the switch does not hang on how fast the
         # gradient compiled (from JAX's persistent cache: at once).
+        if descending:  # the saved run had switched: only replay CMA-ES
+            return True
         spent = max(generations / problem.steps, elapsed / problem.time_budget if problem.time_budget else 0.0)
         return compiled().done() and spent >= HYBRID_SWITCH
 
@@ -622,7 +630,7 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     best = np.resize(best, starts)  # fewer distinct candidates than starts: some start twice
     theta = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[unravel(jnp.asarray(xs[i], problem.dtype)) for i in best])
     found_best = float(np.nanmin(np.where(np.isfinite(flat), flat, np.nan))) if np.isfinite(flat).any() else np.inf
-    rest = dataclasses.replace(problem, steps=problem.steps - generations,
+    rest = dataclasses.replace(problem, steps=problem.steps - generations, save_to=gradient_file,
                                report=lambda step, total, best: problem.report(generations + step, problem.steps, min(best, found_best)))
     refined = _descend(rest, theta, optimizer, starts, elapsed, scheduled, step=compiled().result())
     merged = {k: np.concatenate([found[k], refined[k]]) for k in
@@ -680,9 +688,11 @@ def tune(
         derivatives; ``"gradient"``: multi-start gradient descent through the rollout;
         ``"hybrid"``: CMA-ES from the scale grid while the gradient step compiles on another
         thread, then, from half the steps or budget on, gradient descent from the ``starts`` best
-        distinct candidates CMA-ES scored (its other options as for each; no ``save_to``). Measured against the default (README,
-        "Tuning benchmark"): behind it at 60 s, when the gradient had not compiled in time on
-        this 2-core machine, and ahead of it at 180 s on 42 parameters, where CMA-ES stalls.
+        distinct candidates CMA-ES scored (its other options as for each; ``save_to`` keeps the
+        gradient's steps in a second file beside it, ``<name>.gradient.npz``). Measured against
+        the default (README, "Tuning benchmark"): behind it at 60 s, when the gradient had not
+        compiled in time on this 2-core machine, and ahead of it at 180 s on 42 parameters, where
+        CMA-ES stalls.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
       steps: generations (CMA-ES) or update steps (gradient), or both together (hybrid).
       time_budget: stop after the step during which this many seconds of tuning had passed
@@ -775,8 +785,6 @@ def tune(
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
     if method == "hybrid" and gains0.batch_shape:
         raise JaximpError("method='hybrid' searches around one gains0 (its gradient starts are CMA-ES's best candidates)")
-    if method == "hybrid" and save_to is not None:
-        raise JaximpError("save_to is not supported by method='hybrid' yet; use method='cmaes' or 'gradient' to save and resume")
     scale_grid = method != "gradient" if scale_grid is None else scale_grid
     if not isinstance(scale_grid, bool):
         raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")

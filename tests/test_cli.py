@@ -106,9 +106,6 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert len(grad_history["grad_norm"]) == 1 and grad_history["plant"] == "ideal"
     assert main(["tune", "--lr", "0.1", "--out", str(grad_out)]) == 2
     assert "--lr and --starts apply to --method gradient" in capsys.readouterr().err
-    # A hybrid run is not saved as it goes, so it cannot be resumed.
-    assert main(["tune", "--method", "hybrid", "--resume", "--out", str(out)]) == 2
-    assert "--resume applies to --method cmaes or gradient" in capsys.readouterr().err
     # jaximp simulate reads the tuned gains.
     assert main(["simulate", "--duration", "0.3", "--gains", str(out / "gains.json"), "--out", str(tmp_path / "sim")]) == 0
     # The before and after runs, side by side, titled by their names.

@@ -282,8 +282,6 @@ def test_tune_bad_input(planar):
         tune(sc, sc.gains, method="gradient", population=8)
     with pytest.raises(JaximpError, match="method='hybrid' searches around one gains0"):
         tune(sc, batch, method="hybrid")
-    with pytest.raises(JaximpError, match="save_to is not supported by method='hybrid'"):
-        tune(sc, sc.gains, method="hybrid", save_to="state.npz")
     with pytest.raises(JaximpError, match="population must be an integer >= 2"):
         tune(sc, sc.gains, method="hybrid", population=1)
     with pytest.raises(JaximpError, match="scale_grid must be True or False"):
@@ -340,6 +338,49 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path,
     other = next(m for m in jaximp.tuning.METHODS if m != method)
     with pytest.raises(JaximpError, match="holds a different tuning run"):
         tune(sc, sc.gains, method=other, steps=6, save_to=path)
+
+
+def test_killed_hybrid_run_resumes_in_its_gradient_phase(planar, tmp_path):
+    """A hybrid run killed (SIGKILL) after its first gradient step resumes there: CMA-ES's
+    generations are replayed from save_to, the gradient's steps continue from the file beside it,
+    and it ends as an uninterrupted run does (patience ends each phase after two steps)."""
+    path = tmp_path / "tune.npz"
+    options = dict(population=6, starts=2, patience=1, min_improvement=0.5, seed=1)
+    script = textwrap.dedent(
+        f"""
+        import os, signal, sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        import jaximp
+        from jaximp.scenario import Scenario
+        from jaximp.tuning import tune
+        from test_tune import Q0, planar_reference
+        planar = jaximp.load_arm("planar2")
+        sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+        def kill_after_three(step, steps, best):
+            if step == 3:
+                os.kill(os.getpid(), signal.SIGKILL)
+        tune(sc, sc.gains, method="hybrid", steps=10, save_to={str(path)!r}, save_every=1, progress=kill_after_three,
+             **{options!r})
+        print("NOT_KILLED")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert out.returncode == -9 and "NOT_KILLED" not in out.stdout, out.stderr[-3000:]
+    assert path.with_name("tune.gradient.npz").is_file()
+
+    sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    steps_run = []
+    resumed = tune(sc, sc.gains, method="hybrid", steps=10, save_to=path, save_every=1,
+                   progress=lambda step, steps, best: steps_run.append(step), **options)
+    assert steps_run == [4]
+    whole = tune(sc, sc.gains, method="hybrid", steps=10, **options)
+    assert whole.steps == resumed.steps == 4
+    np.testing.assert_array_equal(resumed.loss_history_all, whole.loss_history_all)
+    np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
+    # A fresh run with the same save_to (its CMA-ES file deleted) drops the old gradient file.
+    path.unlink()
+    tune(sc, sc.gains, method="hybrid", steps=1, save_to=path, **options)
+    assert not path.with_name("tune.gradient.npz").exists()
 
 
 def test_tune_averages_over_payloads_and_wall_placements(planar):
