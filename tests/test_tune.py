@@ -297,12 +297,9 @@ def test_tune_bad_input(planar):
             tune(sc, sc.gains, devices=devices)
 
 
-@pytest.mark.parametrize("method", ["cmaes", "gradient"])
-def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path, method):
-    """A run killed (SIGKILL) after step 4 of 6 resumes from its last save (step 4) and ends with
-    the same histories and gains as an uninterrupted run; a different run refuses the file."""
-    path = tmp_path / "tune.npz"
-    options = {"cmaes": {"population": 6}, "gradient": {"starts": 2}}[method]
+def run_killed(path, kill_after, **tune_options):
+    """``tune`` on the planar move in a subprocess, with ``save_to=path``, killed (SIGKILL) once
+    step ``kill_after`` is reported."""
     script = textwrap.dedent(
         f"""
         import os, signal, sys
@@ -313,16 +310,24 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path,
         from test_tune import Q0, planar_reference
         planar = jaximp.load_arm("planar2")
         sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
-        def kill_after_four(step, steps, best):
-            if step == 4:
+        def kill(step, steps, best):
+            if step == {kill_after}:
                 os.kill(os.getpid(), signal.SIGKILL)
-        tune(sc, sc.gains, method={method!r}, steps=6, save_to={str(path)!r}, save_every=2, progress=kill_after_four,
-             **{options!r})
+        tune(sc, sc.gains, save_to={str(path)!r}, progress=kill, **{tune_options!r})
         print("NOT_KILLED")
         """
     )
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert out.returncode == -9 and "NOT_KILLED" not in out.stdout, out.stderr[-3000:]
+
+
+@pytest.mark.parametrize("method", ["cmaes", "gradient"])
+def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path, method):
+    """A run killed (SIGKILL) after step 4 of 6 resumes from its last save (step 4) and ends with
+    the same histories and gains as an uninterrupted run; a different run refuses the file."""
+    path = tmp_path / "tune.npz"
+    options = {"cmaes": {"population": 6}, "gradient": {"starts": 2}}[method]
+    run_killed(path, 4, method=method, steps=6, save_every=2, **options)
 
     sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     steps_run = []
@@ -346,26 +351,7 @@ def test_killed_hybrid_run_resumes_in_its_gradient_phase(planar, tmp_path):
     and it ends as an uninterrupted run does (patience ends each phase after two steps)."""
     path = tmp_path / "tune.npz"
     options = dict(population=6, starts=2, patience=1, min_improvement=0.5, seed=1)
-    script = textwrap.dedent(
-        f"""
-        import os, signal, sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        import jaximp
-        from jaximp.scenario import Scenario
-        from jaximp.tuning import tune
-        from test_tune import Q0, planar_reference
-        planar = jaximp.load_arm("planar2")
-        sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
-        def kill_after_three(step, steps, best):
-            if step == 3:
-                os.kill(os.getpid(), signal.SIGKILL)
-        tune(sc, sc.gains, method="hybrid", steps=10, save_to={str(path)!r}, save_every=1, progress=kill_after_three,
-             **{options!r})
-        print("NOT_KILLED")
-        """
-    )
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
-    assert out.returncode == -9 and "NOT_KILLED" not in out.stdout, out.stderr[-3000:]
+    run_killed(path, 3, method="hybrid", steps=10, save_every=1, **options)
     assert path.with_name("tune.gradient.npz").is_file()
 
     sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
