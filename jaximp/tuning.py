@@ -581,6 +581,13 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
                 rejected_steps=0, wall_time=elapsed, candidates=candidates, unravel=unravel)
 
 
+def _best_distinct(xs, values, n: int) -> np.ndarray:
+    """Indices of the ``n`` best distinct rows of ``xs (N, P)`` by ``values (N,)``, best first
+    (non-finite values last)."""
+    distinct = np.unique(xs, axis=0, return_index=True)[1]
+    return distinct[np.argsort(np.where(np.isfinite(values), values, np.inf)[distinct], kind="stable")][:n]
+
+
 def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer, starts: int,
             scheduled: bool):
     """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then, once it
@@ -625,11 +632,9 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     if generations >= problem.steps or (problem.time_budget is not None and elapsed >= problem.time_budget):
         return found
     flat, xs = values.reshape(-1), candidates.reshape(-1, candidates.shape[-1])
-    distinct = np.unique(xs, axis=0, return_index=True)[1]
-    best = distinct[np.argsort(np.where(np.isfinite(flat), flat, np.inf)[distinct], kind="stable")][:starts]
-    best = np.resize(best, starts)  # fewer distinct candidates than starts: some start twice
+    best = np.resize(_best_distinct(xs, flat, starts), starts)  # fewer distinct candidates than starts: some start twice
     theta = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[unravel(jnp.asarray(xs[i], problem.dtype)) for i in best])
-    found_best = float(np.nanmin(np.where(np.isfinite(flat), flat, np.nan))) if np.isfinite(flat).any() else np.inf
+    found_best = float(np.min(np.where(np.isfinite(flat), flat, np.inf)))
     rest = dataclasses.replace(problem, steps=problem.steps - generations, save_to=gradient_file,
                                report=lambda step, total, best: problem.report(generations + step, problem.steps, min(best, found_best)))
     refined = _descend(rest, theta, optimizer, starts, elapsed, scheduled, step=compiled().result())
@@ -827,15 +832,14 @@ def tune(
                        save_to=save_to, save_every=save_every, fingerprint=fp)
     n_params = sum(np.size(a[0]) for a in jax.tree_util.tree_leaves(theta))
     extra_rollouts = 0
-    if method == "cmaes":
+    if method != "gradient":
         population = default_population(n_params) if population is None else population
         grid = _scale_grid(param, gains_np, population) if scale_grid else None
+    if method == "cmaes":
         out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid)
         del out["candidates"], out["unravel"]
         rollouts = len(out["loss_history"]) * population
     elif method == "hybrid":
-        population = default_population(n_params) if population is None else population
-        grid = _scale_grid(param, gains_np, population) if scale_grid else None
         out = _hybrid(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid,
                       optimizer, starts, scheduled)
         generations = out.pop("generations")
@@ -847,8 +851,7 @@ def tune(
             grid = _scale_grid(param, gains_np, default_population(n_params))
             loss, _, unravel = _batch_loss(problem, jax.tree_util.tree_map(lambda a: a[0], theta), len(grid))
             values = loss(grid)
-            distinct = np.unique(grid, axis=0, return_index=True)[1]
-            best = distinct[np.argsort(np.where(np.isfinite(values), values, np.inf)[distinct], kind="stable")][:starts]
+            best = _best_distinct(grid, values, starts)
             theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[unravel(jnp.asarray(grid[i], q0.dtype)) for i in best])
             extra_rollouts = len(grid) * len(scenarios)
         if not gains0.batch_shape and len(jax.tree_util.tree_leaves(theta)[0]) < starts:
