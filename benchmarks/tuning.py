@@ -127,7 +127,7 @@ def run_tune(problem, space, budget, seed, method):
     # A hybrid run that ended before its gradient program compiled leaves that compilation
     # running: let it finish before the next run starts its clock.
     for thread in threading.enumerate():
-        if thread.name == "jaximp-gradient-compile":
+        if thread.name == jaximp.tuning.COMPILE_THREAD:
             thread.join()
     return curve
 

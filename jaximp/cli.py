@@ -407,7 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-cache", action="store_true", help=CACHE_HELP)
     sim.set_defaults(func=_simulate)
 
-    tun = sub.add_parser("tune", help="tune K and B on the default scenario, by CMA-ES (default) or gradient descent")
+    tun = sub.add_parser("tune", help="tune K and B on the default scenario, by CMA-ES (default), gradient descent or both in turn")
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
     tun.add_argument("--method", choices=["cmaes", "gradient", "hybrid"], default="cmaes",
@@ -416,9 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient), or both (hybrid) (default 100)")
     tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
-                     help="gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
+                     help="gradient, hybrid: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
     tun.add_argument("--starts", type=int, default=None,
-                     help="gradient: starts run at once, the initial gains and random spreads around them (default 8)")
+                     help="gradient, hybrid: starts run at once, the initial gains and random spreads around them (default 8)")
     tun.add_argument("--task", choices=TASK_NAMES, default=None,
                      help="tune on a task of jaximp.tasks (realistic plant, its scenarios, objective and box) and "
                           "report the loss on its held-out draws (default: the default scenario)")

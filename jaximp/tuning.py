@@ -400,6 +400,9 @@ def _descent_step(problem: _Problem, optimizer, starts: int):
     return _compile.jit(update), inputs
 
 
+COMPILE_THREAD = "jaximp-gradient-compile"  # the name of the thread that _compiled_in_background starts
+
+
 def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int) -> concurrent.futures.Future:
     """The gradient step (:func:`_descent_step`) for ``theta``'s shapes, traced and compiled on a
     thread of its own, so that other work goes on meanwhile: beside a sweep loop on this 2-core
@@ -416,7 +419,7 @@ def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int) ->
         except BaseException as error:  # noqa: BLE001  (raised again by future.result())
             future.set_exception(error)
 
-    threading.Thread(target=build, name="jaximp-gradient-compile").start()
+    threading.Thread(target=build, name=COMPILE_THREAD).start()
     return future
 
 
@@ -595,7 +598,6 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     multi-start gradient descent (:func:`_descend`) from the ``starts`` best distinct candidates
     CMA-ES scored, for the steps and time left. Returns :func:`_descend`'s dict over both phases
     (``generations``: how many steps were CMA-ES's)."""
-    started = time.perf_counter()
     template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), problem.dtype), theta0)
     pending = []
     # CMA-ES's generations are saved in save_to, the gradient's steps beside it; a gradient file
@@ -623,7 +625,7 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     found = _evolve(problem, theta0, population, sigma, seed, first, until=switch)
     candidates, unravel = found.pop("candidates"), found.pop("unravel")
     generations = len(found["loss_history"])
-    elapsed = time.perf_counter() - started
+    elapsed = found["wall_time"]  # a resumed run's earlier time included
     values = found["loss_history_all"]
     # The best starts of each generation, so that both phases have one row per start.
     top = np.sort(values, axis=1)[:, :starts]
