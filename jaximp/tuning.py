@@ -123,6 +123,12 @@ GRID_SIGMA = 0.5
 # method="hybrid" leaves CMA-ES after this fraction of the run at the earliest. On free space with
 # 42 parameters (180 s) CMA-ES's best had levelled off by then, and the gradient took it lower.
 HYBRID_SWITCH = 0.5
+# Beside CMA-ES the gradient step took this many times CMA-ES's first generation (which includes
+# CMA-ES's own compilation) to trace and compile: 4.3-4.4 on free space with 42 parameters (first
+# generation 9-10 s, the gradient's program 43-44 s later). With a time budget, method="hybrid"
+# starts that compilation only if it should be done by the switch; otherwise it stays CMA-ES,
+# whose generations the compilation would slow (0.55-0.7x as many, when it never finished).
+HYBRID_COMPILE_RATIO = 4.5
 
 
 def default_population(n_params: int) -> int:
@@ -596,8 +602,10 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then, once it
     is compiled and ``HYBRID_SWITCH`` of the steps or time budget is spent (or CMA-ES stalls),
     multi-start gradient descent (:func:`_descend`) from the ``starts`` best distinct candidates
-    CMA-ES scored, for the steps and time left. Returns :func:`_descend`'s dict over both phases
-    (``generations``: how many steps were CMA-ES's)."""
+    CMA-ES scored, for the steps and time left. With a time budget the compilation starts only if
+    it should be done by the switch (``HYBRID_COMPILE_RATIO``); otherwise the run stays CMA-ES
+    unless CMA-ES stalls. Returns :func:`_descend`'s dict over both phases (``generations``: how
+    many steps were CMA-ES's)."""
     template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), problem.dtype), theta0)
     pending = []
     # CMA-ES's generations are saved in save_to, the gradient's steps beside it; a gradient file
@@ -607,6 +615,8 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     if gradient_file is not None and not problem.resuming:
         gradient_file.unlink(missing_ok=True)
 
+    started, judged = time.perf_counter(), {}
+
     def compiled():
         # Started after the first generation, so that CMA-ES's own compilation (and its first
         # result) does not share the machine with it.
@@ -614,11 +624,26 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
             pending.append(_compiled_in_background(problem, template, optimizer, starts))
         return pending[0]
 
+    def worth_compiling(elapsed):
+        # Judged once, from this process's first generation: would the compilation be done by
+        # the switch? (A resumed run's first call comes before that generation.)
+        if problem.time_budget is None or pending:
+            return True
+        if "verdict" not in judged:
+            if problem.resuming and "waited" not in judged:
+                judged["waited"] = True
+                return False
+            first = time.perf_counter() - started
+            judged["verdict"] = elapsed + HYBRID_COMPILE_RATIO * first <= HYBRID_SWITCH * problem.time_budget
+        return judged["verdict"]
+
     def switch(generations, elapsed):
         # Half the run at least to CMA-ES, so that the switch does not hang on how fast the
         # gradient compiled (from JAX's persistent cache: at once).
         if descending:  # the saved run had switched: only replay CMA-ES
             return True
+        if not worth_compiling(elapsed):
+            return False
         spent = max(generations / problem.steps, elapsed / problem.time_budget if problem.time_budget else 0.0)
         return compiled().done() and spent >= HYBRID_SWITCH
 

@@ -217,6 +217,22 @@ def test_hybrid_refines_cmaes_best_candidates_by_gradient_descent(planar):
     np.testing.assert_allclose(alone, result.loss_history.min(), rtol=1e-4)
 
 
+@pytest.mark.parametrize("ratio", [0.0, 1e9], ids=["compiles", "too_short"])
+def test_hybrid_compiles_the_gradient_only_if_it_should_be_ready_by_the_switch(planar, monkeypatch, ratio):
+    """With a time budget the hybrid judges, after its first generation, whether the gradient's
+    compilation (HYBRID_COMPILE_RATIO first generations) would be done by the switch: it starts
+    it, or it never does and the run stays CMA-ES to the end of the budget."""
+    monkeypatch.setattr(jaximp.tuning, "HYBRID_COMPILE_RATIO", ratio)
+    started = []
+    background = jaximp.tuning._compiled_in_background
+    monkeypatch.setattr(jaximp.tuning, "_compiled_in_background", lambda *a: started.append(1) or background(*a))
+    sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    result = tune(sc, sc.gains, method="hybrid", steps=10_000, time_budget=4.0, population=4, starts=1)
+    assert len(started) == (ratio == 0.0) and result.steps > 2
+    if ratio:  # (whether a started compilation is done within the budget depends on the machine)
+        assert np.all(np.isnan(result.grad_norm_history)) and result.loss_history_all.shape == (result.steps, 1)
+
+
 @pytest.mark.parametrize("method", ["cmaes", "gradient", "hybrid"])
 def test_time_budget_stops_after_the_step_that_spends_it(planar, method):
     """A budget shorter than any step: the first step (which compiles) spends it, so the run
@@ -345,25 +361,28 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path,
         tune(sc, sc.gains, method=other, steps=6, save_to=path)
 
 
-def test_killed_hybrid_run_resumes_in_its_gradient_phase(planar, tmp_path):
-    """A hybrid run killed (SIGKILL) after its first gradient step resumes there: CMA-ES's
-    generations are replayed from save_to, the gradient's steps continue from the file beside it,
-    and it ends as an uninterrupted run does (patience ends each phase after two steps)."""
+@pytest.mark.parametrize("kill_after", [1, 3], ids=["cmaes_phase", "gradient_phase"])
+def test_killed_hybrid_run_resumes_in_the_phase_it_was_killed_in(planar, tmp_path, kill_after):
+    """A hybrid run killed (SIGKILL) after its first generation, or after its first gradient step,
+    resumes there: CMA-ES's generations are replayed from save_to, the gradient's steps continue
+    from the file beside it (once it switched), and it ends as an uninterrupted run does
+    (patience ends each phase after two steps)."""
     path = tmp_path / "tune.npz"
     options = dict(population=6, starts=2, patience=1, min_improvement=0.5, seed=1)
-    run_killed(path, 3, method="hybrid", steps=10, save_every=1, **options)
-    assert path.with_name("tune.gradient.npz").is_file()
+    run_killed(path, kill_after, method="hybrid", steps=10, save_every=1, **options)
+    assert path.with_name("tune.gradient.npz").is_file() == (kill_after == 3)
 
     sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     steps_run = []
     resumed = tune(sc, sc.gains, method="hybrid", steps=10, save_to=path, save_every=1,
                    progress=lambda step, steps, best: steps_run.append(step), **options)
-    assert steps_run == [4]
+    assert steps_run == list(range(kill_after + 1, 5))
     whole = tune(sc, sc.gains, method="hybrid", steps=10, **options)
     assert whole.steps == resumed.steps == 4
     np.testing.assert_array_equal(resumed.loss_history_all, whole.loss_history_all)
     np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
     # A fresh run with the same save_to (its CMA-ES file deleted) drops the old gradient file.
+    assert path.with_name("tune.gradient.npz").is_file()
     path.unlink()
     tune(sc, sc.gains, method="hybrid", steps=1, save_to=path, **options)
     assert not path.with_name("tune.gradient.npz").exists()
