@@ -21,7 +21,7 @@ Parameterisations, each starting from the original's gains:
   measured contact force between 1 and 3 N, `param.ContactSwitch`), for the problems with contact;
   random search by two independent Latin hypercubes in the box, one per set.
 Methods: `jaximp.tune` with its defaults (CMA-ES), `jaximp.tune(method="gradient")` and
-`jaximp.tune(method="hybrid")` with their defaults, and random search, all scoring through
+`jaximp.tune(method="cmaes+gradient")` with their defaults, and random search, all scoring through
 jaximp's batched rollouts (`tune`'s rows; random search through `jaximp.evaluate`).
 
 Prints, per problem and parameterisation, the median over seeds of the best loss at a quarter,
@@ -51,7 +51,7 @@ from jaximp.objectives import Objective  # noqa: E402
 OUT = Path(__file__).parent / "results"
 BATCH = 256
 DERIVATIVE_FREE = ("cmaes", "random")
-LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "hybrid": 'tune(method="hybrid")',
+LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "cmaes+gradient": 'tune(method="cmaes+gradient")',
           "random": "random search"}
 KINDS = ("diagonal", "full", "schedule", "contact")
 
@@ -124,7 +124,7 @@ def run_tune(problem, space, budget, seed, method):
 
     jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
                 time_budget=budget, actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
-    # A hybrid run that ended before its gradient program compiled leaves that compilation
+    # A cmaes+gradient run that ended before its gradient program compiled leaves that compilation
     # running: let it finish before the next run starts its clock.
     for thread in threading.enumerate():
         if thread.name == jaximp.tuning.COMPILE_THREAD:
@@ -209,11 +209,12 @@ def plot(saved, path):
     cols = min(n, 3)
     fig, axes = plt.subplots(-(-n // cols), cols, figsize=(4.5 * cols, 3.4 * -(-n // cols)), squeeze=False)
     for ax, (key, entry) in zip(axes.flat, saved.items()):
-        for i, (method, curves) in enumerate(entry["runs"].items()):
+        for method, curves in entry["runs"].items():
             for seed, curve in enumerate(curves):
                 if curve:
                     t, best = np.array(curve).T
-                    ax.step(t, best, where="post", color=f"C{i}", alpha=1.0 if seed == 0 else 0.5,
+                    # One colour per method in every panel, whichever methods a panel has.
+                    ax.step(t, best, where="post", color=f"C{list(LABELS).index(method)}", alpha=1.0 if seed == 0 else 0.5,
                             label=LABELS[method] if seed == 0 else None)
         ax.set(xlabel="elapsed time, compilation included (s)", ylabel="best loss", yscale="log",
                xlim=(0, entry["budget_s"]), title=key)

@@ -181,8 +181,10 @@ def _simulate(args) -> int:
     return 1 if result.diverged else 0
 
 
-# jaximp.tasks.TASKS's names, here so that building the parser imports no JAX (a test checks them).
+# jaximp.tasks.TASKS's names and jaximp.tuning.METHODS, here so that building the parser imports no
+# JAX (a test checks them).
 TASK_NAMES = ("free_space", "contact", "collision", "payload")
+TUNE_METHODS = ("cmaes", "gradient", "cmaes+gradient")
 
 
 def _tune(args) -> int:
@@ -216,9 +218,9 @@ def _tune(args) -> int:
         box = param.Diagonal(K_bounds=(1.0, default(args.K_max, 1e5)), B_bounds=(0.01, default(args.B_max, 1e4)))
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     if args.method == "cmaes" and (args.lr is not None or args.starts is not None):
-        raise JaximpError("--lr and --starts apply to --method gradient or hybrid; CMA-ES takes --population")
+        raise JaximpError("--lr and --starts apply to --method gradient or cmaes+gradient; CMA-ES takes --population")
     if args.method == "gradient" and args.population is not None:
-        raise JaximpError("--population applies to --method cmaes or hybrid")
+        raise JaximpError("--population applies to --method cmaes or cmaes+gradient")
     optimizer = None  # tune's default
     if args.lr is not None:
         optimizer = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(optim.cosine(args.lr, args.steps, 0.05)))
@@ -241,7 +243,7 @@ def _tune(args) -> int:
     before, after = float(metrics.rms_position_error(result.before)), float(metrics.rms_position_error(result.after))
     history = {
         "method": result.method, "plant": plant, "loss": result.loss_history.tolist(),
-        # null for a hybrid run's CMA-ES generations (NaN is not JSON)
+        # null for a cmaes+gradient run's CMA-ES generations (NaN is not JSON)
         "grad_norm": None if result.grad_norm_history is None else [None if np.isnan(v) else v for v in result.grad_norm_history.tolist()],
         "K": result.K_history.tolist(), "B": result.B_history.tolist(), "steps": result.steps,
         "rollouts": result.rollouts, "wall_time_s": result.wall_time, "nonfinite_gradients": result.nonfinite_gradients,
@@ -410,15 +412,15 @@ def build_parser() -> argparse.ArgumentParser:
     tun = sub.add_parser("tune", help="tune K and B on the default scenario, by CMA-ES (default), gradient descent or both in turn")
     tun.add_argument("--gains", help="initial gains JSON (default: the original's K, B)")
     tun.add_argument("--law", choices=["jt", "full", "hybrid", "admittance"], default="jt")
-    tun.add_argument("--method", choices=["cmaes", "gradient", "hybrid"], default="cmaes",
+    tun.add_argument("--method", choices=TUNE_METHODS, default="cmaes",
                      help="CMA-ES on batched rollouts from a grid of K and B scales (default: lowest on 10 of the README's 13 tuning "
-                          "problems at 60 s), gradient descent, or CMA-ES then gradient descent from its best (ahead at 180 s on 42 parameters)")
-    tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient), or both (hybrid) (default 100)")
+                          "problems at 60 s), gradient descent, or CMA-ES then gradient descent from its best (1-2%% lower at 180 s on 42 and 198 parameters)")
+    tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient), or both (cmaes+gradient) (default 100)")
     tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
-                     help="gradient, hybrid: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
+                     help="gradient, cmaes+gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
     tun.add_argument("--starts", type=int, default=None,
-                     help="gradient, hybrid: starts run at once, the initial gains and random spreads around them (default 8)")
+                     help="gradient, cmaes+gradient: starts run at once, the initial gains and random spreads around them (default 8)")
     tun.add_argument("--task", choices=TASK_NAMES, default=None,
                      help="tune on a task of jaximp.tasks (realistic plant, its scenarios, objective and box) and "
                           "report the loss on its held-out draws (default: the default scenario)")

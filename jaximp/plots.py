@@ -241,10 +241,10 @@ def loss_curve(tuned):
         ax2 = ax.twinx()
         ax2.semilogy(np.arange(1, tuned.steps + 1), tuned.grad_norm_history, color="0.6", lw=0.8, label="|gradient|")
         ax2.set_ylabel("gradient norm")
-    unit = {"cmaes": "generation", "gradient": "step", "hybrid": "CMA-ES generation, then gradient step"}[tuned.method]
+    unit = {"cmaes": "generation", "gradient": "step", "cmaes+gradient": "CMA-ES generation, then gradient step"}[tuned.method]
     ax.set_xlabel(unit)
-    ax.set_ylabel({"cmaes": "loss of the generation's best", "gradient": "loss", "hybrid": "loss of the best candidate or start"}[tuned.method])
-    ax.set_title(f"Gain tuning ({tuned.method}): loss per {'step' if tuned.method == 'hybrid' else unit}")
+    ax.set_ylabel({"cmaes": "loss of the generation's best", "gradient": "loss", "cmaes+gradient": "loss of the best candidate or start"}[tuned.method])
+    ax.set_title(f"Gain tuning ({tuned.method}): loss per {'step' if tuned.method == 'cmaes+gradient' else unit}")
     ax.legend(loc="upper right")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()

@@ -1,5 +1,5 @@
 """``tune``: impedance gains tuned through the whole closed-loop rollout, by CMA-ES (the default),
-by gradient descent, or by both in turn (``method="hybrid"``).
+by gradient descent, or by both in turn (``method="cmaes+gradient"``).
 
 Both search the unconstrained parameters of a parameterisation (:mod:`jaximp.param`) and score a
 candidate by the objective averaged over a batch of scenarios. Every (candidate, scenario) pair is
@@ -50,15 +50,15 @@ class TuneResult:
     """Outcome of :func:`tune`.
 
     Attributes:
-      method: ``"cmaes"``, ``"gradient"`` or ``"hybrid"``.
+      method: ``"cmaes"``, ``"gradient"`` or ``"cmaes+gradient"``.
       gains: the best gains found (lowest loss seen).
       params: their unconstrained parameters.
       loss_history: ``(steps,)`` per step: the loss of the best start (gradient), or of the
         generation's best candidate (CMA-ES); ``(steps, starts)`` or ``(steps, population)`` in
-        ``loss_history_all`` (hybrid: CMA-ES's generations, then the gradient's steps, each row
+        ``loss_history_all`` (cmaes+gradient: CMA-ES's generations, then the gradient's steps, each row
         ``starts`` wide: a generation's best ``starts`` candidates, sorted).
       grad_norm_history: ``(steps,)`` global gradient norm per step (best start); None for CMA-ES,
-        NaN in a hybrid run's CMA-ES generations.
+        NaN in a cmaes+gradient run's CMA-ES generations.
       K_history, B_history: ``(steps, 6)`` diagonals of the gains behind ``loss_history`` (of a
         :class:`jaximp.schedule.GainSchedule`, their means over the run; of
         :class:`jaximp.schedule.ContactGains`, the free-space gains').
@@ -110,7 +110,7 @@ DEFAULT_LR = 0.5
 DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
-METHODS = ("cmaes", "gradient", "hybrid")
+METHODS = ("cmaes", "gradient", "cmaes+gradient")
 # CMA-ES's initial step size in the parameterisation's unconstrained values, from gains0. On the
 # realistic plant over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal
 # gains, 0.114 and 0.113 on 42 Cholesky parameters) but 1.0 was ahead at 15 s (0.43 against 1.32).
@@ -120,15 +120,15 @@ DEFAULT_SIGMA = 1.0
 # parameters of the default move, 0.89x on contact-switched gains (where 1.0 had stalled after the
 # grid) and within 1 % on the other four.
 GRID_SIGMA = 0.5
-# method="hybrid" leaves CMA-ES after this fraction of the run at the earliest. On free space with
+# method="cmaes+gradient" leaves CMA-ES after this fraction of the run at the earliest. On free space with
 # 42 parameters (180 s) CMA-ES's best had levelled off by then, and the gradient took it lower.
-HYBRID_SWITCH = 0.5
+GRADIENT_SWITCH = 0.5
 # Beside CMA-ES the gradient step took this many times CMA-ES's first generation (which includes
 # CMA-ES's own compilation) to trace and compile: 4.3-4.4 on free space with 42 parameters (first
-# generation 9-10 s, the gradient's program 43-44 s later). With a time budget, method="hybrid"
+# generation 9-10 s, the gradient's program 43-44 s later). With a time budget, method="cmaes+gradient"
 # starts that compilation only if it should be done by the switch; otherwise it stays CMA-ES,
 # whose generations the compilation would slow (0.55-0.7x as many, when it never finished).
-HYBRID_COMPILE_RATIO = 4.5
+GRADIENT_COMPILE_RATIO = 4.5
 
 
 def default_population(n_params: int) -> int:
@@ -597,13 +597,13 @@ def _best_distinct(xs, values, n: int) -> np.ndarray:
     return distinct[np.argsort(np.where(np.isfinite(values), values, np.inf)[distinct], kind="stable")][:n]
 
 
-def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer, starts: int,
+def _cmaes_then_gradient(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer, starts: int,
             scheduled: bool):
     """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then, once it
-    is compiled and ``HYBRID_SWITCH`` of the steps or time budget is spent (or CMA-ES stalls),
+    is compiled and ``GRADIENT_SWITCH`` of the steps or time budget is spent (or CMA-ES stalls),
     multi-start gradient descent (:func:`_descend`) from the ``starts`` best distinct candidates
     CMA-ES scored, for the steps and time left. With a time budget the compilation starts only if
-    it should be done by the switch (``HYBRID_COMPILE_RATIO``); otherwise the run stays CMA-ES
+    it should be done by the switch (``GRADIENT_COMPILE_RATIO``); otherwise the run stays CMA-ES
     unless CMA-ES stalls. Returns :func:`_descend`'s dict over both phases (``generations``: how
     many steps were CMA-ES's)."""
     template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), problem.dtype), theta0)
@@ -634,7 +634,7 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
                 judged["waited"] = True
                 return False
             first = time.perf_counter() - started
-            judged["verdict"] = elapsed + HYBRID_COMPILE_RATIO * first <= HYBRID_SWITCH * problem.time_budget
+            judged["verdict"] = elapsed + GRADIENT_COMPILE_RATIO * first <= GRADIENT_SWITCH * problem.time_budget
         return judged["verdict"]
 
     def switch(generations, elapsed):
@@ -645,7 +645,7 @@ def _hybrid(problem: _Problem, theta0, population: int, sigma: float, seed: int,
         if not worth_compiling(elapsed):
             return False
         spent = max(generations / problem.steps, elapsed / problem.time_budget if problem.time_budget else 0.0)
-        return compiled().done() and spent >= HYBRID_SWITCH
+        return compiled().done() and spent >= GRADIENT_SWITCH
 
     found = _evolve(problem, theta0, population, sigma, seed, first, until=switch)
     candidates, unravel = found.pop("candidates"), found.pop("unravel")
@@ -718,15 +718,17 @@ def tune(
       method: ``"cmaes"``: CMA-ES (the ``cmaes`` package) on the parameterisation's unconstrained
         values, each generation of ``population`` candidates one batch of rollouts, no
         derivatives; ``"gradient"``: multi-start gradient descent through the rollout;
-        ``"hybrid"``: CMA-ES from the scale grid while the gradient step compiles on another
+        ``"cmaes+gradient"``: CMA-ES from the scale grid while the gradient step compiles on another
         thread, then, from half the steps or budget on, gradient descent from the ``starts`` best
         distinct candidates CMA-ES scored (its other options as for each; ``save_to`` keeps the
-        gradient's steps in a second file beside it, ``<name>.gradient.npz``). Measured against
-        the default (README, "Tuning benchmark"): behind it at 60 s, when the gradient had not
-        compiled in time on this 2-core machine, and ahead of it at 180 s on 42 parameters, where
+        gradient's steps in a second file beside it, ``<name>.gradient.npz``). With a
+        ``time_budget`` the gradient is compiled only if it should be ready by the switch
+        (``GRADIENT_COMPILE_RATIO``); otherwise the run stays CMA-ES. Measured against the
+        default (README, "Tuning benchmark"): level at 60 s, where it stayed CMA-ES on this 2-core
+        machine, and on 12 gains at 180 s; 1-2 % lower at 180 s on 42 and 198 parameters, where
         CMA-ES stalls.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
-      steps: generations (CMA-ES) or update steps (gradient), or both together (hybrid).
+      steps: generations (CMA-ES) or update steps (gradient), or both together (cmaes+gradient).
       time_budget: stop after the step during which this many seconds of tuning had passed
         (compilation included; a resumed run counts its earlier time), or at ``steps``, whichever
         comes first. The default optimiser's decay then ends with the budget (give a large
@@ -745,15 +747,15 @@ def tune(
         compilation of its own: on the 5 s default move of the tuning benchmark it ended at 0.377
         against 0.48 and 1.13 without, on the 1 s tasks it was behind at 60 s (free space 1.15
         against 1.12; contact 14.2 against 12.8, and no step at all within 60 s on one seed).
-      optimizer: gradient (and hybrid) only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
+      optimizer: ``"gradient"`` and ``"cmaes+gradient"`` only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
         values) with a cosine decay to 5 % over ``steps`` or over the time budget left once the
         step is compiled, whichever runs out first, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
-      starts: gradient (and hybrid) only, for unbatched ``gains0``: how many starts run at once (default
+      starts: ``"gradient"`` and ``"cmaes+gradient"`` only, for unbatched ``gains0``: how many starts run at once (default
         ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
         unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``), or
-        with ``scale_grid`` the grid's best (hybrid: CMA-ES's best).
+        with ``scale_grid`` the grid's best (cmaes+gradient: CMA-ES's best).
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
@@ -802,10 +804,10 @@ def tune(
     if method == "cmaes":
         given = [name for name, value in gradient_only.items() if value is not None]
         if given or gains0.batch_shape:
-            raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' or 'hybrid' only; "
+            raise JaximpError(f"{', '.join(given) or 'a batch of gains0'} applies to method='gradient' or 'cmaes+gradient' only; "
                               "CMA-ES searches around one gains0 with population= candidates per generation")
     elif method == "gradient" and (population is not None or sigma is not None):
-        raise JaximpError("population and sigma apply to method='cmaes' or 'hybrid' only")
+        raise JaximpError("population and sigma apply to method='cmaes' or 'cmaes+gradient' only")
     if method != "cmaes":
         starts = DEFAULT_STARTS if starts is None else starts
         if not (isinstance(starts, int) and starts >= 1):
@@ -815,8 +817,8 @@ def tune(
             raise JaximpError(f"population must be an integer >= 2, got {population!r}")
         if not (sigma is None or (isinstance(sigma, (int, float)) and 0 < sigma < np.inf)):
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
-    if method == "hybrid" and gains0.batch_shape:
-        raise JaximpError("method='hybrid' searches around one gains0 (its gradient starts are CMA-ES's best candidates)")
+    if method == "cmaes+gradient" and gains0.batch_shape:
+        raise JaximpError("method='cmaes+gradient' searches around one gains0 (its gradient starts are CMA-ES's best candidates)")
     scale_grid = method != "gradient" if scale_grid is None else scale_grid
     if not isinstance(scale_grid, bool):
         raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
@@ -866,8 +868,8 @@ def tune(
         out = _evolve(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid)
         del out["candidates"], out["unravel"]
         rollouts = len(out["loss_history"]) * population
-    elif method == "hybrid":
-        out = _hybrid(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid,
+    elif method == "cmaes+gradient":
+        out = _cmaes_then_gradient(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid,
                       optimizer, starts, scheduled)
         generations = out.pop("generations")
         rollouts = generations * population + (len(out["loss_history"]) - generations) * starts

@@ -1,6 +1,7 @@
 """Gradients through the rollout against finite differences (float64), parameterisations, and tune."""
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -197,13 +198,13 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
-def test_hybrid_refines_cmaes_best_candidates_by_gradient_descent(planar):
-    """method="hybrid": CMA-ES generations, then gradient steps from CMA-ES's best distinct
+def test_cmaes_then_gradient_refines_cmaes_best_candidates_by_gradient_descent(planar):
+    """method="cmaes+gradient": CMA-ES generations, then gradient steps from CMA-ES's best distinct
     candidates. Patience ends each phase after two steps (no improvement by half), so the switch
     does not depend on when the gradient program finished compiling."""
     sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
-    result = tune(sc, sc.gains, method="hybrid", steps=10, population=6, starts=3, patience=1, min_improvement=0.5, seed=1)
-    assert result.method == "hybrid" and result.steps == 4 and result.rollouts == 2 * 6 + 2 * 3
+    result = tune(sc, sc.gains, method="cmaes+gradient", steps=10, population=6, starts=3, patience=1, min_improvement=0.5, seed=1)
+    assert result.method == "cmaes+gradient" and result.steps == 4 and result.rollouts == 2 * 6 + 2 * 3
     assert result.loss_history_all.shape == (4, 3) and result.K_history.shape == (4, 6)
     assert np.all(np.isnan(result.grad_norm_history[:2])) and np.all(np.isfinite(result.grad_norm_history[2:]))
     # The gradient's starts are the best candidates CMA-ES scored, best first (scored again by
@@ -218,27 +219,29 @@ def test_hybrid_refines_cmaes_best_candidates_by_gradient_descent(planar):
 
 
 @pytest.mark.parametrize("ratio", [0.0, 1e9], ids=["compiles", "too_short"])
-def test_hybrid_compiles_the_gradient_only_if_it_should_be_ready_by_the_switch(planar, monkeypatch, ratio):
-    """With a time budget the hybrid judges, after its first generation, whether the gradient's
-    compilation (HYBRID_COMPILE_RATIO first generations) would be done by the switch: it starts
-    it, or it never does and the run stays CMA-ES to the end of the budget."""
-    monkeypatch.setattr(jaximp.tuning, "HYBRID_COMPILE_RATIO", ratio)
+def test_cmaes_then_gradient_compiles_the_gradient_only_if_it_should_be_ready_by_the_switch(planar, monkeypatch, ratio):
+    """With a time budget cmaes+gradient judges, after its first generation, whether the gradient's
+    compilation (GRADIENT_COMPILE_RATIO first generations) would be done by the switch: it starts
+    it, or it never does and the run stays CMA-ES to the end."""
+    monkeypatch.setattr(jaximp.tuning, "GRADIENT_COMPILE_RATIO", ratio)
     started = []
     background = jaximp.tuning._compiled_in_background
     monkeypatch.setattr(jaximp.tuning, "_compiled_in_background", lambda *a: started.append(1) or background(*a))
     sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
-    result = tune(sc, sc.gains, method="hybrid", steps=10_000, time_budget=4.0, population=4, starts=1)
-    assert len(started) == (ratio == 0.0) and result.steps > 2
-    if ratio:  # (whether a started compilation is done within the budget depends on the machine)
-        assert np.all(np.isnan(result.grad_norm_history)) and result.loss_history_all.shape == (result.steps, 1)
+    # The budget is far from spent: the steps end the run (whether a started compilation is done
+    # by then depends on the machine).
+    result = tune(sc, sc.gains, method="cmaes+gradient", steps=6, time_budget=60.0, population=4, starts=1)
+    assert len(started) == (ratio == 0.0)
+    if ratio:
+        assert np.all(np.isnan(result.grad_norm_history)) and result.loss_history_all.shape == (6, 1)
 
 
-@pytest.mark.parametrize("method", ["cmaes", "gradient", "hybrid"])
+@pytest.mark.parametrize("method", ["cmaes", "gradient", "cmaes+gradient"])
 def test_time_budget_stops_after_the_step_that_spends_it(planar, method):
     """A budget shorter than any step: the first step (which compiles) spends it, so the run
     stops there; the result is complete, with its before/after runs."""
     sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
-    options = {"cmaes": {"population": 4}, "gradient": {"starts": 1}, "hybrid": {"population": 4, "starts": 1}}[method]
+    options = {"cmaes": {"population": 4}, "gradient": {"starts": 1}, "cmaes+gradient": {"population": 4, "starts": 1}}[method]
     result = tune(sc, sc.gains, method=method, steps=50, time_budget=1e-6, **options)
     assert result.steps == 1 and len(result.loss_history) == 1 and result.after.q.shape == result.before.q.shape
     with pytest.raises(JaximpError, match="time_budget must be a positive number of seconds"):
@@ -289,17 +292,17 @@ def test_tune_bad_input(planar):
     with pytest.raises(JaximpError, match="method must be one of"):
         tune(sc, sc.gains, method="adam")
     for options in ({"optimizer": jaximp.optim.adam(0.1)}, {"starts": 4}, {"truncation": 10}):
-        with pytest.raises(JaximpError, match=f"{next(iter(options))} applies to method='gradient' or 'hybrid' only"):
+        with pytest.raises(JaximpError, match=re.escape(f"{next(iter(options))} applies to method='gradient' or 'cmaes+gradient' only")):
             tune(sc, sc.gains, **options)
     batch = jaximp.Gains(K=np.full((2, 6), 50.0), B=np.full((2, 6), 5.0))
-    with pytest.raises(JaximpError, match="a batch of gains0 applies to method='gradient' or 'hybrid' only"):
+    with pytest.raises(JaximpError, match=re.escape("a batch of gains0 applies to method='gradient' or 'cmaes+gradient' only")):
         tune(sc, batch)
-    with pytest.raises(JaximpError, match="population and sigma apply to method='cmaes' or 'hybrid' only"):
+    with pytest.raises(JaximpError, match=re.escape("population and sigma apply to method='cmaes' or 'cmaes+gradient' only")):
         tune(sc, sc.gains, method="gradient", population=8)
-    with pytest.raises(JaximpError, match="method='hybrid' searches around one gains0"):
-        tune(sc, batch, method="hybrid")
+    with pytest.raises(JaximpError, match=re.escape("method='cmaes+gradient' searches around one gains0")):
+        tune(sc, batch, method="cmaes+gradient")
     with pytest.raises(JaximpError, match="population must be an integer >= 2"):
-        tune(sc, sc.gains, method="hybrid", population=1)
+        tune(sc, sc.gains, method="cmaes+gradient", population=1)
     with pytest.raises(JaximpError, match="scale_grid must be True or False"):
         tune(sc, sc.gains, scale_grid="yes")
     with pytest.raises(JaximpError, match="a batch of gains0 is the starts themselves"):
@@ -362,29 +365,29 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path,
 
 
 @pytest.mark.parametrize("kill_after", [1, 3], ids=["cmaes_phase", "gradient_phase"])
-def test_killed_hybrid_run_resumes_in_the_phase_it_was_killed_in(planar, tmp_path, kill_after):
-    """A hybrid run killed (SIGKILL) after its first generation, or after its first gradient step,
+def test_killed_cmaes_then_gradient_run_resumes_in_the_phase_it_was_killed_in(planar, tmp_path, kill_after):
+    """A cmaes+gradient run killed (SIGKILL) after its first generation, or after its first gradient step,
     resumes there: CMA-ES's generations are replayed from save_to, the gradient's steps continue
     from the file beside it (once it switched), and it ends as an uninterrupted run does
     (patience ends each phase after two steps)."""
     path = tmp_path / "tune.npz"
     options = dict(population=6, starts=2, patience=1, min_improvement=0.5, seed=1)
-    run_killed(path, kill_after, method="hybrid", steps=10, save_every=1, **options)
+    run_killed(path, kill_after, method="cmaes+gradient", steps=10, save_every=1, **options)
     assert path.with_name("tune.gradient.npz").is_file() == (kill_after == 3)
 
     sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     steps_run = []
-    resumed = tune(sc, sc.gains, method="hybrid", steps=10, save_to=path, save_every=1,
+    resumed = tune(sc, sc.gains, method="cmaes+gradient", steps=10, save_to=path, save_every=1,
                    progress=lambda step, steps, best: steps_run.append(step), **options)
     assert steps_run == list(range(kill_after + 1, 5))
-    whole = tune(sc, sc.gains, method="hybrid", steps=10, **options)
+    whole = tune(sc, sc.gains, method="cmaes+gradient", steps=10, **options)
     assert whole.steps == resumed.steps == 4
     np.testing.assert_array_equal(resumed.loss_history_all, whole.loss_history_all)
     np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
     # A fresh run with the same save_to (its CMA-ES file deleted) drops the old gradient file.
     assert path.with_name("tune.gradient.npz").is_file()
     path.unlink()
-    tune(sc, sc.gains, method="hybrid", steps=1, save_to=path, **options)
+    tune(sc, sc.gains, method="cmaes+gradient", steps=1, save_to=path, **options)
     assert not path.with_name("tune.gradient.npz").exists()
 
 
