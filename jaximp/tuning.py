@@ -120,14 +120,16 @@ DEFAULT_SIGMA = 1.0
 # parameters of the default move, 0.89x on contact-switched gains (where 1.0 had stalled after the
 # grid) and within 1 % on the other four.
 GRID_SIGMA = 0.5
-# method="cmaes+gradient" leaves CMA-ES after this fraction of the run at the earliest. On free space with
-# 42 parameters (180 s) CMA-ES's best had levelled off by then, and the gradient took it lower.
+# method="cmaes+gradient" leaves CMA-ES after this fraction of the run at the earliest. On free
+# space with 42 parameters (180 s) CMA-ES's best had levelled off by then, and the gradient took
+# it lower.
 GRADIENT_SWITCH = 0.5
 # Beside CMA-ES the gradient step took this many times CMA-ES's first generation (which includes
 # CMA-ES's own compilation) to trace and compile: 4.3-4.4 on free space with 42 parameters (first
-# generation 9-10 s, the gradient's program 43-44 s later). With a time budget, method="cmaes+gradient"
-# starts that compilation only if it should be done by the switch; otherwise it stays CMA-ES,
-# whose generations the compilation would slow (0.55-0.7x as many, when it never finished).
+# generation 9-10 s, the gradient's program 43-44 s later). With a time budget,
+# method="cmaes+gradient" starts that compilation only if it should be done by the switch;
+# otherwise it stays CMA-ES, whose generations the compilation would slow (0.55-0.7x as many,
+# when it never finished).
 GRADIENT_COMPILE_RATIO = 4.5
 
 
@@ -597,8 +599,8 @@ def _best_distinct(xs, values, n: int) -> np.ndarray:
     return distinct[np.argsort(np.where(np.isfinite(values), values, np.inf)[distinct], kind="stable")][:n]
 
 
-def _cmaes_then_gradient(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer, starts: int,
-            scheduled: bool):
+def _cmaes_then_gradient(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, optimizer,
+                         starts: int, scheduled: bool):
     """CMA-ES (:func:`_evolve`) while the gradient step compiles on another thread, then, once it
     is compiled and ``GRADIENT_SWITCH`` of the steps or time budget is spent (or CMA-ES stalls),
     multi-start gradient descent (:func:`_descend`) from the ``starts`` best distinct candidates
