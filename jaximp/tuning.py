@@ -750,13 +750,13 @@ def tune(
         compilation of its own: on the 5 s default move of the tuning benchmark it ended at 0.377
         against 0.48 and 1.13 without, on the 1 s tasks it was behind at 60 s (free space 1.15
         against 1.12; contact 14.2 against 12.8, and no step at all within 60 s on one seed).
-      optimizer: ``"gradient"`` and ``"cmaes+gradient"`` only; default Adam at learning rate ``DEFAULT_LR`` (on the unconstrained
-        values) with a cosine decay to 5 % over ``steps`` or over the time budget left once the
+      optimizer: ``"gradient"`` and ``"cmaes+gradient"`` only; default Adam at learning rate
+        ``DEFAULT_LR`` (on the unconstrained values) with a cosine decay to 5 % over ``steps`` or over the time budget left once the
         step is compiled, whichever runs out first, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
-      starts: ``"gradient"`` and ``"cmaes+gradient"`` only, for unbatched ``gains0``: how many starts run at once (default
-        ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
+      starts: ``"gradient"`` and ``"cmaes+gradient"`` only, for unbatched ``gains0``: how many
+        starts run at once (default ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
         unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``), or
         with ``scale_grid`` the grid's best (cmaes+gradient: CMA-ES's best).
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
@@ -872,8 +872,8 @@ def tune(
         del out["candidates"], out["unravel"]
         rollouts = len(out["loss_history"]) * population
     elif method == "cmaes+gradient":
-        out = _cmaes_then_gradient(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed, grid,
-                      optimizer, starts, scheduled)
+        out = _cmaes_then_gradient(problem, jax.tree_util.tree_map(lambda a: a[0], theta), population, float(sigma), seed,
+                                   grid, optimizer, starts, scheduled)
         generations = out.pop("generations")
         rollouts = generations * population + (len(out["loss_history"]) - generations) * starts
     else:
