@@ -2,7 +2,7 @@
 process started with two JAX CPU devices (as C MuJoCo gets two threads).
 
   python -m benchmarks.control_loop [--T 1000] [--B 1 64 1024 4096] [--precisions f32 f64] [--laws jt full]
-                                    [--scenes free wall]
+                                    [--scenes free wall friction]
 
 Rows: jaximp ``sweep`` (laws "jt" and "full", default scenario, one chunk per call, sharded over the devices)
 for each batch size and precision: run time of a compiled call, compile time (first call minus a
@@ -11,7 +11,11 @@ threads (open loop, physics only, same model and steps) and a Python ``mj_step``
 law in NumPy. Scene "wall": the wall scenario (pressing on a table along the move) on the fast
 path (frictionless, with friction 0.5, and with a payload and table per setting) and on MJX,
 against ``mujoco.rollout`` of the same (frictionless) contact model (MuJoCo's default solver,
-gravity-holding torques plus a push into the table). Writes benchmarks/results/control_loop.json.
+gravity-holding torques plus a push into the table). Scene "friction": the free move on the PUMA 560
+with its published joint friction (``load_arm("puma560", friction=True)``: Coulomb as MuJoCo's
+frictionloss constraints, and viscous damping) on the fast path and on MJX, against
+``mujoco.rollout`` of the same model. Writes benchmarks/results/control_loop.json, keeping the
+rows of scenes not run.
 """
 
 import argparse
@@ -139,7 +143,7 @@ def main():
     parser.add_argument("--B", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
     parser.add_argument("--laws", nargs="+", default=["jt", "full"])
-    parser.add_argument("--scenes", nargs="+", default=["free", "wall"])
+    parser.add_argument("--scenes", nargs="+", default=["free", "wall", "friction"])
     args = parser.parse_args()
     arm = scenario.default_arm()
     ref = jaximp.quintic(scenario.START, scenario.END, (args.T - 1) * 1e-3, 1e-3)
@@ -173,11 +177,25 @@ def main():
                     row.update(law="jt", precision=precision, scene="wall", engine=engine + variant)
                     rows.append(row)
                     print(f"jaximp wall {engine}{variant} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
+    rough_arm = jaximp.load_arm("puma560", friction=True)
+    if "friction" in args.scenes:
+        for precision in args.precisions:
+            jax.config.update("jax_enable_x64", precision == "f64")
+            for engine in ("chain", "mjx"):
+                for B in args.B:
+                    if engine == "mjx" and B > 1024:
+                        continue
+                    row = jaximp_row(rough_arm, ref, q0, B, T, "jt", engine=engine)
+                    row.update(law="jt", precision=precision, scene="friction", engine=engine)
+                    rows.append(row)
+                    print(f"jaximp friction {engine} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
     jax.config.update("jax_enable_x64", False)
     batch_sizes = sorted({b for b in args.B if b >= 64} | {1024, 4096})
     baselines = [dict(c_rollout_row(arm, q0, B, T), scene="free") for B in batch_sizes]
     if "wall" in args.scenes:
         baselines += [dict(c_rollout_row(arm, wall_q0, B, T, wall_sc.wall), scene="wall") for B in batch_sizes]
+    if "friction" in args.scenes:
+        baselines += [dict(c_rollout_row(rough_arm, q0, B, T), scene="friction") for B in batch_sizes]
     loop = python_loop_row(arm, ref, q0, T)
 
     print(f"\nT = {T} steps, {len(jax.devices())} JAX CPU devices, C MuJoCo {mujoco.__version__} rollout with 2 threads")
@@ -185,7 +203,7 @@ def main():
     c_by = {(r["scene"], r["B"]): r["steps_per_s"] for r in baselines}
     for r in rows:
         ratio = r["steps_per_s"] / c_by.get((r["scene"], r["B"]), float("nan"))
-        name = f"jaximp {r['law']} + physics {r['precision']}" + ("" if r["scene"] == "free" else f" wall {r['engine']}")
+        name = f"jaximp {r['law']} + physics {r['precision']}" + ("" if r["scene"] == "free" else f" {r['scene']} {r['engine']}")
         print(f"{name:<40}{r['B']:>6}{r['steps_per_s']:>14,.0f}{ratio:>20.2f}")
     for r in baselines:
         print(f"{'mujoco.rollout physics only ' + r['scene']:<40}{r['B']:>6}{r['steps_per_s']:>14,.0f}{1.0:>20.2f}")
@@ -198,12 +216,22 @@ def main():
     for r in rows:
         if r["scene"] == "wall" and (r["precision"], r["B"]) in jt:
             print(f"wall {r['engine']} / free jt, {r['precision']} B={r['B']}: {r['steps_per_s'] / jt[(r['precision'], r['B'])]:.2f}")
+    mjx = {(r["precision"], r["B"]): r["steps_per_s"] for r in rows if r["scene"] == "friction" and r["engine"] == "mjx"}
+    for r in rows:
+        if r["scene"] == "friction" and r["engine"] == "chain" and (r["precision"], r["B"]) in mjx:
+            print(f"friction chain / mjx, {r['precision']} B={r['B']}: {r['steps_per_s'] / mjx[(r['precision'], r['B'])]:.2f}")
     b1 = [r for r in free if r["B"] == 1 and r["precision"] == "f32" and r["law"] == "jt"]
     if b1:
         print(f"\njaximp B=1 f32 / python loop: {b1[0]['steps_per_s'] / loop['steps_per_s']:.2f}x")
     out = Path(__file__).parent / "results"
     out.mkdir(exist_ok=True)
-    (out / "control_loop.json").write_text(json.dumps({"jaximp": rows, "mujoco_rollout": baselines, "python_loop": loop}, indent=2) + "\n")
+    path = out / "control_loop.json"
+    saved = json.loads(path.read_text()) if path.exists() else {}
+    kept = lambda old, run: [r for r in old if r["scene"] not in run]  # noqa: E731
+    path.write_text(json.dumps({"jaximp": kept(saved.get("jaximp", []), args.scenes) + rows,
+                                "mujoco_rollout": kept(saved.get("mujoco_rollout", []), args.scenes)
+                                + [r for r in baselines if r["scene"] in args.scenes],
+                                "python_loop": loop}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

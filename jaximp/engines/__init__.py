@@ -6,7 +6,8 @@ Implementations of one small interface (``init``, ``observe``, ``advance``, ``wi
 - :class:`jaximp.engines.mjx.MjxEngine`: MuJoCo MJX, for any model and any scene.
 - :class:`jaximp.engines.chain.ChainEngine`: the fast path for serial chains of hinges, with the
   wall's contact (frictionless, or MuJoCo's pyramidal friction cone) of
-  :mod:`jaximp.engines.contact` solved exactly.
+  :mod:`jaximp.engines.contact` solved exactly, or the joints' dry friction of
+  :mod:`jaximp.engines.friction`.
 
 :func:`make_engine` picks the chain when it applies (``engine="auto"``).
 """
@@ -41,8 +42,10 @@ def with_model_params(engine, params: dict):
 
 
 def chain_covers(arm: Arm, wall: scene.Wall | None) -> bool:
-    """Whether the fast path runs this arm and scene (a wall, with friction on a pyramidal cone)."""
-    return not chain_unsupported(arm.mj_model) and (wall is None or wall.condim == 1 or arm.mj_model.opt.cone == 0)
+    """Whether the fast path runs this arm and scene (a wall, with friction on a pyramidal cone, and
+    no joint frictionloss with it)."""
+    m = arm.mj_model
+    return not chain_unsupported(m) and (wall is None or (not m.dof_frictionloss.any() and (wall.condim == 1 or m.opt.cone == 0)))
 
 
 def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):

@@ -7,7 +7,8 @@ and MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unro
 bodies at trace time and written on scalars, so under ``vmap`` every operation is elementwise over
 the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
 computes it once. A wall adds its contact (with or without friction), solved exactly by
-:mod:`jaximp.engines.contact`.
+:mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as every Menagerie Franka
+ships with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`.
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from jaximp import linalg
 from jaximp.arm import PAYLOAD_BODY, Arm, payload_body_id
 from jaximp.errors import JaximpError
 from jaximp.linalg import minus, mul, total
+from jaximp.engines import friction
 from jaximp.engines.contact import PlaneContact, row_forces
 from jaximp.observation import Needs, Observation
-from jaximp.staging import spd_factor, spd_solve, staged
+from jaximp.staging import spd_factor, spd_solve, staged, stager
 
 
 # Small linear algebra on tuples of scalars: under vmap each scalar is a (B,) vector, so every
@@ -109,7 +111,7 @@ def chain_unsupported(model: mujoco.MjModel) -> list[str]:
         why.append("a body has more than one joint")
     if np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_HINGE):
         why.append("joints other than hinges")
-    for name, arr in (("stiffness", model.jnt_stiffness), ("frictionloss", model.dof_frictionloss), ("gravcomp", model.body_gravcomp)):
+    for name, arr in (("stiffness", model.jnt_stiffness), ("gravcomp", model.body_gravcomp)):
         if np.any(arr != 0):
             why.append(f"joint/body {name}")
     if model.ntendon or model.neq or model.nflex:
@@ -136,11 +138,19 @@ class ChainEngine:
     contact: PlaneContact | None = None
     masses: dict = dataclasses.field(default_factory=dict)  # body name -> mass (kg), may be traced
     payload_com: object = None  # (3,) centre of the payload body in the site frame, may be traced
+    dof_weight: tuple | None = None  # MuJoCo's dof_invweight0 for these masses (None: the model's)
 
     def __post_init__(self):
         why = chain_unsupported(self.arm.mj_model)
+        if self.contact is not None and self.joint_friction is not None:
+            why.append("joint frictionloss together with contact")
         if why:
             raise JaximpError(f"the serial-chain fast path does not cover {self.arm.name}: {'; '.join(why)}; use engine='mjx'")
+
+    @functools.cached_property
+    def joint_friction(self) -> friction.DofFriction | None:
+        """The joints' dry-friction rows (None without frictionloss)."""
+        return friction.DofFriction.from_model(self.arm.mj_model, self.dt)
 
     @functools.cached_property
     def _bodies(self):
@@ -172,7 +182,9 @@ class ChainEngine:
         return {b["dof"]: i for i, b in enumerate(self._bodies[0]) if b["dof"] is not None}
 
     def init(self, q0, dq0):
-        return (q0, dq0)
+        # With joint friction the state also keeps the last constrained acceleration: MuJoCo's
+        # warm start for the friction solve.
+        return (q0, dq0) if self.joint_friction is None else (q0, dq0, jnp.zeros_like(dq0))
 
     def q(self, state):
         return state[0]
@@ -181,7 +193,7 @@ class ChainEngine:
         return state[1]
 
     def with_state(self, state, q, dq):
-        return (q, dq)
+        return (q, dq, *state[2:])
 
     def with_plane(self, point, solref, normal=None):
         """The engine with the wall through ``point (3,)`` with ``solref (2,)`` and, if given,
@@ -199,7 +211,7 @@ class ChainEngine:
             if name not in bodies or not bodies[name]["mass"] > 0:
                 raise JaximpError(f"{self.arm.name} has no body {name!r} with a mass to set; bodies with mass: "
                                   f"{sorted(n for n, b in bodies.items() if b['mass'] > 0)}")
-        return dataclasses.replace(self, masses={**self.masses, **masses})._refresh_contact()
+        return dataclasses.replace(self, masses={**self.masses, **masses})._refresh_weights()
 
     def with_payload(self, mass, com=None):
         """The engine with the payload body's (:func:`jaximp.arm.payload_template`) mass set to
@@ -209,10 +221,15 @@ class ChainEngine:
         moved = self if com is None else dataclasses.replace(self, payload_com=com)
         return moved.with_body_masses({PAYLOAD_BODY: mass})
 
-    def _refresh_contact(self):
-        if self.contact is None:
-            return self
-        return dataclasses.replace(self, contact=dataclasses.replace(self.contact, invweight=self._ee_invweight()))
+    def _refresh_weights(self):
+        """The constraints' regularisers follow the masses, as MuJoCo's would in a model built
+        with them (``body_invweight0`` for the contact, ``dof_invweight0`` for joint friction)."""
+        engine = self
+        if self.contact is not None:
+            engine = dataclasses.replace(engine, contact=dataclasses.replace(self.contact, invweight=self._ee_invweight()))
+        if self.joint_friction is not None:
+            engine = dataclasses.replace(engine, dof_weight=tuple(self._dof_invweight()))
+        return engine
 
     def _forward_body(self, body, parent, *joint):
         """One body from its parent's state (and ``joint = (cos q, sin q, dq)`` of its joint, if
@@ -356,13 +373,24 @@ class ChainEngine:
                     M[j][i] = M[i][j]
         return M
 
+    def _at_qpos0(self):
+        """The chain and its mass matrix's factor at ``qpos0``, for this engine's masses."""
+        m = self.arm.mj_model
+        chain = self._forward(jnp.asarray(m.qpos0), jnp.zeros(self.arm.nv), None)
+        return chain, linalg.cholesky(self._mass_matrix(chain, self._backward(chain, False, None)))
+
+    def _dof_invweight(self):
+        """MuJoCo's ``dof_invweight0`` for this engine's masses: the diagonal of ``M^-1`` at
+        ``qpos0`` (for hinges). Joint friction's regulariser uses it."""
+        _, factor = self._at_qpos0()
+        nv = self.arm.nv
+        return [linalg.solve_factored(factor, [1.0 if j == i else 0.0 for j in range(nv)])[i] for i in range(nv)]
+
     def _ee_invweight(self):
         """MuJoCo's ``body_invweight0`` (translational) of the end-effector body for this engine's
         masses: ``trace(J M^-1 J^T) / 3`` at ``qpos0``, J the Jacobian of the body's centre of mass.
         The contact's regulariser uses it; it changes with a traced payload mass."""
-        m = self.arm.mj_model
-        chain = self._forward(jnp.asarray(m.qpos0), jnp.zeros(self.arm.nv), None)
-        factor = linalg.cholesky(self._mass_matrix(chain, self._backward(chain, False, None)))
+        chain, factor = self._at_qpos0()
         ee = self.arm.ee_body_id - 1
         by_dof = self._by_dof
         cols = [_cross(chain[i]["axis"], _sub(chain[ee]["com"], chain[i]["o"])) if i <= ee else (0.0,) * 3
@@ -373,7 +401,7 @@ class ChainEngine:
     def observe(self, state, needs: Needs, token=None):
         """What the law sees at ``state``, and the work for :meth:`advance`. ``token``: see
         :func:`jaximp.staging.staged` (speed only; results are the same without it)."""
-        q, dq = state
+        q, dq = state[:2]
         nv = self.arm.nv
         chain = self._forward(q, dq, token)
         back = self._backward(chain, needs.gravity, token)
@@ -403,7 +431,7 @@ class ChainEngine:
         # consumer (the 36 entries of M^-1 J^T stacked as one fused kernel cost a third of a step).
         damped = bool(np.any(self.arm.mj_model.dof_damping))
         plane = self.contact
-        factor = spd_factor(token, M) if needs.minv_jt or not damped or plane else None
+        factor = spd_factor(token, M) if needs.minv_jt or not damped or plane or self.joint_friction else None
         dqs = linalg.unstack(dq)
         touch = None
         if plane is not None:
@@ -414,7 +442,7 @@ class ChainEngine:
             minv_rows = spd_solve(token, factor, M, rows)
             A = [[_dot(a, b) for b in minv_rows] for a in rows]
             touch = (rows, minv_rows, A, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
-        work = (M, cols, factor, touch)
+        work = (M, cols, factor, touch, state[2:])
         if needs.minv_jt:
             minv_jt = spd_solve(token, factor, M, [[cols[k][r] for k in range(nv)] for r in range(6)])
             extra["minv_jt"] = jnp.stack([stack(c) for c in minv_jt], axis=-1)
@@ -425,11 +453,12 @@ class ChainEngine:
 
     def advance(self, work, obs: Observation, tau, f_ext, token=None):
         """MuJoCo's Euler: ``(M + dt D) qacc = tau - bias - D dq + J^T F_ext (+ j^T f)``, then
-        ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` from the unconstrained
-        acceleration ``M^-1 (...)`` (:mod:`jaximp.engines.contact`). The solves are staged with
+        ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` (or the joints' dry friction,
+        :mod:`jaximp.engines.friction`) from the unconstrained acceleration ``M^-1 (...)``
+        (:mod:`jaximp.engines.contact`). The solves are staged with
         their own derivative (:func:`jaximp.staging.spd_solve`), and so is the contact's
         active-set solve; the rest fuses well as it is, forward and in reverse."""
-        M, cols, factor, touch = work  # factor: of M, when computed
+        M, cols, factor, touch, warm = work  # factor: of M, when computed; warm: () or (qacc,)
         nv = self.arm.nv
         damping = self.arm.mj_model.dof_damping
         damped = bool(np.any(damping))
@@ -438,6 +467,15 @@ class ChainEngine:
         jt_f = _stack([total(*(mul(cols[k][r], f[r]) for r in range(6))) for k in range(nv)], dq.dtype)
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         qacc = None
+        if self.joint_friction is not None:
+            free, = spd_solve(token, factor, M, [linalg.unstack(force)])
+            weight = tuple(float(w) for w in self.arm.mj_model.dof_invweight0) if self.dof_weight is None else self.dof_weight
+            a, torque, warm = friction.solve(stager(token), M, free, linalg.unstack(dq), weight, self.joint_friction, linalg.unstack(warm[0]))
+            warm = (_stack(warm, dq.dtype),)
+            if damped:
+                force = force + _stack(torque, dq.dtype)
+            else:
+                qacc = _stack(a, dq.dtype)
         if touch is not None:
             rows, minv_rows, A, gap, aref, R, frame = touch
             free, = spd_solve(token, factor, M, [linalg.unstack(force)])
@@ -454,4 +492,4 @@ class ChainEngine:
                 factor = spd_factor(token, M)
             qacc = jnp.stack(spd_solve(token, factor, M, [linalg.unstack(force)])[0])
         dq_next = dq + self.dt * qacc
-        return (obs.qpos + self.dt * dq_next, dq_next), qacc, f_ext
+        return (obs.qpos + self.dt * dq_next, dq_next, *warm), qacc, f_ext

@@ -1,0 +1,132 @@
+"""Joint dry friction (frictionloss) on the serial-chain fast path: the solve against C MuJoCo's
+converged solver on random states, whole runs against mj_step, gradients against finite
+differences, and the engine choice."""
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import jaximp
+from jaximp import JaximpError, engines, scenario
+from jaximp.engines import friction
+from jaximp.staging import stager
+
+DATA = Path(__file__).parent / "data"
+# Menagerie's franka_fr3/fr3.xml: frictionloss 1.137 on the shoulder and elbow joints, then
+# 0.763, 0.44, 0.248 on the wrist's.
+FR3_FRICTIONLOSS = [1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248]
+
+
+@pytest.fixture(scope="module")
+def puma():
+    """The bundled PUMA 560 with its published viscous and Coulomb friction (damped joints)."""
+    return jaximp.load_arm("puma560", friction=True)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    """A 7-dof Panda-like chain with the FR3's frictionloss and no damping (the undamped path)."""
+    arm = jaximp.load_arm(DATA / "panda7_like.xml")
+    spec = arm.spec.copy()
+    for joint, fl in zip(spec.joints, FR3_FRICTIONLOSS):
+        joint.frictionloss = fl
+    return dataclasses.replace(arm, mj_model=spec.compile(), spec=spec, _mjx_cache={})
+
+
+def solver_model(arm):
+    m = engines.sim_model(arm, 1e-3, has_contact=False)
+    m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 200, 100, 1e-15
+    return m
+
+
+@pytest.mark.parametrize("name", ["puma", "panda"])
+def test_solve_reaches_c_mujocos_optimum_on_random_states(name, request, x64):
+    """Random poses, speeds from 1e-3 to 1 rad/s and applied torques up to 3x the friction bound:
+    sticking, sliding and mixed joints; the acceleration and friction torque as C MuJoCo's
+    converged Newton solver gives them."""
+    arm = request.getfixturevalue(name)
+    m = solver_model(arm)
+    rows = friction.DofFriction.from_model(m, m.opt.timestep)
+    engine = engines.make_engine(arm, 1e-3, None)
+    assert isinstance(engine, engines.ChainEngine) and engine.joint_friction == rows
+    np.testing.assert_allclose([float(w) for w in engine._dof_invweight()], m.dof_invweight0, rtol=1e-12)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    M = np.zeros((m.nv, m.nv))
+    inputs, expected = [], []
+    for _ in range(400):
+        d.qpos[:] = m.qpos0 + rng.normal(0, 0.7, m.nq)
+        d.qvel[:] = rng.normal(0, 1, m.nv) * rng.choice([1e-3, 1e-1, 1.0])
+        d.qfrc_applied[:] = rng.normal(0, 1, m.nv) * m.dof_frictionloss * rng.choice([0.3, 1.0, 3.0])
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, M)
+        inputs.append((M.copy(), d.qacc_smooth.copy(), d.qvel.copy()))
+        expected.append((d.qacc.copy(), d.qfrc_constraint.copy()))
+    M, a0, dq = (np.stack(x) for x in zip(*inputs))
+    acc, torque = (np.stack(x) for x in zip(*expected))
+
+    def solve(M, a0, dq):
+        unstack = jaximp.linalg.unstack
+        a, t, _ = friction.solve(stager(None), [unstack(row) for row in unstack(M)], unstack(a0), unstack(dq),
+                              tuple(float(w) for w in m.dof_invweight0), rows)
+        return jnp.stack(a), jnp.stack(t)
+
+    got_acc, got_torque = jax.jit(jax.vmap(solve))(M, a0, dq)
+    np.testing.assert_allclose(got_acc, acc, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got_torque, torque, atol=1e-9)
+    sticking = np.sum(np.abs(torque) < 0.999 * m.dof_frictionloss)
+    assert sticking > 100  # the states exercise the quadratic zone, not only sliding
+
+
+@pytest.mark.parametrize("name", ["puma", "panda"])
+def test_runs_match_c_mujoco_step_by_step(name, request, x64):
+    """A move that starts at rest and stops: every step as mj_step makes it (the PUMA's damped
+    joints take the implicit-damping path, the Panda's the plain one)."""
+    arm = request.getfixturevalue(name)
+    q0 = arm.home if arm.nv == 7 else jaximp.solve_ik(arm, scenario.START)
+    p, R = jaximp.ee_pose(arm, q0)
+    start = np.concatenate([np.asarray(p), jaximp.rotation.matrix_to_rpy(np.asarray(R))])
+    end = start + np.array([0.05, -0.03, 0.04, 0.0, 0.0, 0.1])
+    ref = jaximp.trajectory.concatenate(jaximp.quintic(start, end, 0.15, 1e-3), jaximp.hold(end, 0.05, 1e-3))
+    gains = jaximp.Gains(K=[800.0] * 3 + [40.0] * 3, B=[60.0] * 3 + [3.0] * 3)
+    r = jaximp.simulate(arm, ref, gains, q0=q0, engine="chain").numpy()
+    m = solver_model(arm)
+    d = mujoco.MjData(m)
+    S = arm.dof_to_ctrl()
+    sticking = 0
+    for k in range(len(r.time) - 1):
+        d.qpos[:], d.qvel[:] = r.q[k], r.dq[k]
+        d.ctrl[:] = S @ r.tau[k]
+        mujoco.mj_step(m, d)
+        np.testing.assert_allclose(d.qpos, r.q[k + 1], atol=1e-10)
+        np.testing.assert_allclose(d.qvel, r.dq[k + 1], atol=1e-8)
+        sticking += np.sum(np.abs(d.qfrc_constraint) < 0.999 * m.dof_frictionloss)
+    assert 0 < sticking < (len(r.time) - 1) * m.nv  # joints both stick and slide
+
+
+def test_gradients_match_finite_differences(panda, x64):
+    """Reverse and forward mode through the friction solve, w.r.t. the gains and the start."""
+    ref = jaximp.hold(np.concatenate([np.asarray(jaximp.ee_pose(panda, panda.home)[0]), [np.pi, 0.0, 0.0]]), 0.04, 1e-3)
+
+    def loss(K, B, dq0):
+        r = jaximp.simulate(panda, ref, jaximp.Gains(K=K, B=B), q0=panda.home, dq0=dq0, engine="chain")
+        return jnp.sum(r.e**2) + 1e-3 * jnp.sum(r.dq**2)
+
+    K, B = jnp.array([600.0] * 3 + [30.0] * 3), jnp.array([50.0] * 3 + [2.0] * 3)
+    dq0 = jnp.array([0.3, -0.2, 0.25, 0.1, -0.3, 0.2, 0.4])
+    check_grads(jaximp.jit(loss), (K, B, dq0), order=1, modes=("rev", "fwd"), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_with_a_wall_it_runs_on_mjx(panda):
+    """Friction and contact together are not on the fast path: auto picks MJX, and asking for the
+    chain says why."""
+    wall = jaximp.Wall(point=(0.5, 0.0, 0.2))
+    assert isinstance(engines.make_engine(panda, 1e-3, wall), engines.MjxEngine)
+    with pytest.raises(JaximpError, match="frictionloss together with contact.*engine='mjx'"):
+        engines.make_engine(panda, 1e-3, wall, "chain")
