@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import linalg
-from jaximp.linalg import is_constant, minus, mul, total
+from jaximp.linalg import is_constant, minus, mul, neg, total
 
 # Newton iterations, and the step sizes tried in each (the best is taken; 0 keeps the iterate).
 # On 400 random states each of the PUMA 560 and a 7-dof arm (tests/test_friction.py's kind),
@@ -112,7 +112,7 @@ def _cost(M, a, a0, aref, R, rows: DofFriction):
 
 def _iterate(M, a0, aref, R, warm, rows: DofFriction):
     """Newton steps from ``warm`` or ``a0``, whichever costs less (as MuJoCo starts), each the best of :data:`_STEPS` along the direction by the cost
-    ``c``, until a full step leaves every row in the zone it was taken for (the optimum: ``c``
+    ``c``, until the full step leaves every row in the zone it was taken for (the optimum: ``c``
     equals the step's quadratic model there), at most ``ITERATIONS``. Under ``vmap`` the loop runs until the slowest
     setting settles; a single run usually takes two or three."""
 
@@ -132,10 +132,12 @@ def _iterate(M, a0, aref, R, warm, rows: DofFriction):
             else:
                 lower = cost < best
                 t, best = jnp.where(lower, size, t), jnp.where(lower, cost, best)
-        a = [total(ai, mul(t, di)) for ai, di in zip(a, d)]
-        moved = _zones([minus(a[i], ar) for i, ar in zip(rows.dofs, aref)], R, rows)
-        settled = functools.reduce(jnp.logical_and, [m == z for m, z in zip(moved, zones)], t == 1.0)
-        return a, settled
+        # A full step that leaves every row in its zone lands on the optimum: take it and stop.
+        # (Scoring would not do: at the optimum the costs differ only by rounding.)
+        moved = _zones([total(a[i], d[i], neg(ar)) for i, ar in zip(rows.dofs, aref)], R, rows)
+        settled = functools.reduce(jnp.logical_and, [m == z for m, z in zip(moved, zones)])
+        t = jnp.where(settled, 1.0, t)
+        return [total(ai, mul(t, di)) for ai, di in zip(a, d)], settled
 
     def body(carry):
         k, a, _ = carry
