@@ -231,7 +231,7 @@ def main():
     path.write_text(json.dumps({"jaximp": kept(saved.get("jaximp", []), args.scenes) + rows,
                                 "mujoco_rollout": kept(saved.get("mujoco_rollout", []), args.scenes)
                                 + [r for r in baselines if r["scene"] in args.scenes],
-                                "python_loop": loop}, indent=2) + "\n")
+                                "python_loop": loop if "free" in args.scenes else saved.get("python_loop", loop)}, indent=2) + "\n")
 
 
 if __name__ == "__main__":
