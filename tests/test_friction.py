@@ -130,3 +130,12 @@ def test_with_a_wall_it_runs_on_mjx(panda):
     assert isinstance(engines.make_engine(panda, 1e-3, wall), engines.MjxEngine)
     with pytest.raises(JaximpError, match="frictionloss together with contact.*engine='mjx'"):
         engines.make_engine(panda, 1e-3, wall, "chain")
+
+
+def test_regulariser_follows_a_payload(puma):
+    """With a payload's mass set on the engine, the rows' ``dof_invweight0`` is MuJoCo's for the
+    model built with that payload."""
+    engine = engines.make_engine(jaximp.arm.payload_template(puma), 1e-3, None).with_payload(2.5)
+    heavy = jaximp.with_payload(puma, 2.5)
+    np.testing.assert_allclose([float(w) for w in engine.dof_weight], heavy.mj_model.dof_invweight0, rtol=1e-5)
+    assert not np.allclose(heavy.mj_model.dof_invweight0, puma.mj_model.dof_invweight0, rtol=1e-3)
