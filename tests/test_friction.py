@@ -55,6 +55,7 @@ def test_solve_reaches_c_mujocos_optimum_on_random_states(name, request, x64):
     rows = friction.DofFriction.from_model(m, m.opt.timestep)
     engine = engines.make_engine(arm, 1e-3, None)
     assert isinstance(engine, engines.ChainEngine) and engine.joint_friction == rows
+    assert "serial-chain fast path" in engines.describe(engine, None) and "joint dry friction" in engines.describe(engine, None)
     np.testing.assert_allclose([float(w) for w in engine._dof_invweight()], m.dof_invweight0, rtol=1e-12)
     d = mujoco.MjData(m)
     rng = np.random.default_rng(0)

@@ -70,4 +70,5 @@ def describe(engine, wall) -> str:
     name = "serial-chain fast path" if isinstance(engine, ChainEngine) else "MJX"
     damping = " (joint damping implicit)" if engine.arm.mj_model.dof_damping.any() else ""
     contact = "contact with the wall" if wall is not None else "no contact"
-    return f"{name}, semi-implicit Euler at {engine.dt * 1e3:g} ms{damping}; {contact}; joint limits and equality constraints off"
+    friction = "; joint dry friction (frictionloss)" if engine.arm.mj_model.dof_frictionloss.any() else ""
+    return f"{name}, semi-implicit Euler at {engine.dt * 1e3:g} ms{damping}; {contact}{friction}; joint limits and equality constraints off"
