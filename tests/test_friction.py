@@ -39,6 +39,13 @@ def panda():
     return dataclasses.replace(arm, mj_model=spec.compile(), spec=spec, _mjx_cache={})
 
 
+@pytest.fixture(scope="module")
+def fr3():
+    """A model with the structure of Menagerie's FR3 file as downloaded (damped joints with
+    frictionloss from a default class, position servos, a keyframe)."""
+    return jaximp.load_arm(DATA / "fr3_like.xml", ee_site="attachment_site")
+
+
 def solver_model(arm):
     m = engines.sim_model(arm, 1e-3, has_contact=False)
     m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 200, 100, 1e-15
@@ -85,10 +92,10 @@ def test_solve_reaches_c_mujocos_optimum_on_random_states(name, request, x64):
     assert sticking > 100  # the states exercise the quadratic zone, not only sliding
 
 
-@pytest.mark.parametrize("name", ["puma", "panda"])
+@pytest.mark.parametrize("name", ["puma", "panda", "fr3"])
 def test_runs_match_c_mujoco_step_by_step(name, request, x64):
-    """A move that starts at rest and stops: every step as mj_step makes it (the PUMA's damped
-    joints take the implicit-damping path, the Panda's the plain one)."""
+    """A move that starts at rest and stops: every step as mj_step makes it (the PUMA's and the
+    FR3's damped joints take the implicit-damping path, the Panda's the plain one)."""
     arm = request.getfixturevalue(name)
     q0 = arm.home if arm.nv == 7 else jaximp.solve_ik(arm, scenario.START)
     p, R = jaximp.ee_pose(arm, q0)
