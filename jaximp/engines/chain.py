@@ -7,7 +7,7 @@ and MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unro
 bodies at trace time and written on scalars, so under ``vmap`` every operation is elementwise over
 the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
 computes it once. A wall adds its contact (with or without friction), solved exactly by
-:mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as every Menagerie Franka
+:mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as Menagerie's FR3
 ships with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`.
 """
 
@@ -453,9 +453,9 @@ class ChainEngine:
 
     def advance(self, work, obs: Observation, tau, f_ext, token=None):
         """MuJoCo's Euler: ``(M + dt D) qacc = tau - bias - D dq + J^T F_ext (+ j^T f)``, then
-        ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` (or the joints' dry friction,
-        :mod:`jaximp.engines.friction`) from the unconstrained acceleration ``M^-1 (...)``
-        (:mod:`jaximp.engines.contact`). The solves are staged with
+        ``dq += dt qacc``, ``q += dt dq``; the contact force ``f`` (:mod:`jaximp.engines.contact`)
+        or the joints' dry friction (:mod:`jaximp.engines.friction`) from the unconstrained
+        acceleration ``M^-1 (...)``. The solves are staged with
         their own derivative (:func:`jaximp.staging.spd_solve`), and so is the contact's
         active-set solve; the rest fuses well as it is, forward and in reverse."""
         M, cols, factor, touch, warm = work  # factor: of M, when computed; warm: () or (qacc,)
@@ -467,8 +467,9 @@ class ChainEngine:
         jt_f = _stack([total(*(mul(cols[k][r], f[r]) for r in range(6))) for k in range(nv)], dq.dtype)
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         qacc = None
+        # The unconstrained acceleration, for the friction or the contact solve (never both).
+        free = spd_solve(token, factor, M, [linalg.unstack(force)])[0] if self.joint_friction or touch else None
         if self.joint_friction is not None:
-            free, = spd_solve(token, factor, M, [linalg.unstack(force)])
             weight = tuple(float(w) for w in self.arm.mj_model.dof_invweight0) if self.dof_weight is None else self.dof_weight
             a, torque, warm = friction.solve(stager(token), M, free, linalg.unstack(dq), weight, self.joint_friction, linalg.unstack(warm[0]))
             warm = (_stack(warm, dq.dtype),)
@@ -478,7 +479,6 @@ class ChainEngine:
                 qacc = _stack(a, dq.dtype)
         if touch is not None:
             rows, minv_rows, A, gap, aref, R, frame = touch
-            free, = spd_solve(token, factor, M, [linalg.unstack(force)])
             # Staged: unstaged, XLA copies the 16 active-set solves into each of their consumers.
             fs = staged(row_forces, token, gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
             if damped:
