@@ -2,7 +2,7 @@
 process started with two JAX CPU devices (as C MuJoCo gets two threads).
 
   python -m benchmarks.control_loop [--T 1000] [--B 1 64 1024 4096] [--precisions f32 f64] [--laws jt full]
-                                    [--scenes free wall friction]
+                                    [--scenes free wall friction friction_wall]
 
 Rows: jaximp ``sweep`` (laws "jt" and "full", default scenario, one chunk per call, sharded over the devices)
 for each batch size and precision: run time of a compiled call, compile time (first call minus a
@@ -14,8 +14,9 @@ against ``mujoco.rollout`` of the same (frictionless) contact model (MuJoCo's de
 gravity-holding torques plus a push into the table). Scene "friction": the free move on the PUMA 560
 with its published joint friction (``load_arm("puma560", friction=True)``: Coulomb as MuJoCo's
 frictionloss constraints, and viscous damping) on the fast path and on MJX, against
-``mujoco.rollout`` of the same model. Writes benchmarks/results/control_loop.json, keeping the
-rows of scenes not run.
+``mujoco.rollout`` of the same model. Scene "friction_wall": that arm in the wall scenario (joint
+friction and contact in one solve), likewise. Writes benchmarks/results/control_loop.json, keeping
+the rows of scenes not run.
 """
 
 import argparse
@@ -83,15 +84,13 @@ def temp_bytes(arm, ref, q0, B, law):
 
 
 def c_rollout_row(arm, q0, B, T, wall=None):
-    """Open loop, gravity-holding torques; with a wall, its contact model (MuJoCo's default solver)
-    and a push of the wall scenario's force into it."""
-    if wall is None:
-        m = engines.sim_model(arm, 1e-3, has_contact=False)
-    else:
+    """Open loop, gravity-holding torques, MuJoCo's default solver for the constraints (joint
+    friction; with a wall, its contact model and a push of the wall scenario's force into it)."""
+    if wall is not None:
         arm = jaximp.scene.contact_arm(arm, wall)
-        m = engines.sim_model(arm, 1e-3, has_contact=True)
-        defaults = mujoco.MjModel.from_xml_string("<mujoco/>").opt
-        m.opt.iterations, m.opt.ls_iterations = defaults.iterations, defaults.ls_iterations
+    m = engines.sim_model(arm, 1e-3, has_contact=wall is not None)
+    defaults = mujoco.MjModel.from_xml_string("<mujoco/>").opt
+    m.opt.iterations, m.opt.ls_iterations = defaults.iterations, defaults.ls_iterations
     d = mujoco.MjData(m)
     d.qpos[:] = q0
     mujoco.mj_forward(m, d)
@@ -143,7 +142,7 @@ def main():
     parser.add_argument("--B", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
     parser.add_argument("--laws", nargs="+", default=["jt", "full"])
-    parser.add_argument("--scenes", nargs="+", default=["free", "wall", "friction"])
+    parser.add_argument("--scenes", nargs="+", default=["free", "wall", "friction", "friction_wall"])
     args = parser.parse_args()
     arm = scenario.default_arm()
     ref = jaximp.quintic(scenario.START, scenario.END, (args.T - 1) * 1e-3, 1e-3)
@@ -178,24 +177,26 @@ def main():
                     rows.append(row)
                     print(f"jaximp wall {engine}{variant} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
     rough_arm = jaximp.load_arm("puma560", friction=True)
-    if "friction" in args.scenes:
+    rough_scenes = {"friction": (ref, q0, None), "friction_wall": (wall_sc.reference, wall_q0, wall_sc.wall)}
+    for name in [n for n in rough_scenes if n in args.scenes]:
+        reference, start, wall = rough_scenes[name]
         for precision in args.precisions:
             jax.config.update("jax_enable_x64", precision == "f64")
             for engine in ("chain", "mjx"):
                 for B in args.B:
                     if engine == "mjx" and B > 1024:
                         continue
-                    row = jaximp_row(rough_arm, ref, q0, B, T, "jt", engine=engine)
-                    row.update(law="jt", precision=precision, scene="friction", engine=engine)
+                    row = jaximp_row(rough_arm, reference, start, B, T, "jt", wall=wall, engine=engine)
+                    row.update(law="jt", precision=precision, scene=name, engine=engine)
                     rows.append(row)
-                    print(f"jaximp friction {engine} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
+                    print(f"jaximp {name} {engine} {precision} B={B:<5} {row['steps_per_s']:>12,.0f} steps/s  compile {row['compile_s']:.1f} s", flush=True)
     jax.config.update("jax_enable_x64", False)
     batch_sizes = sorted({b for b in args.B if b >= 64} | {1024, 4096})
     baselines = [dict(c_rollout_row(arm, q0, B, T), scene="free") for B in batch_sizes]
     if "wall" in args.scenes:
         baselines += [dict(c_rollout_row(arm, wall_q0, B, T, wall_sc.wall), scene="wall") for B in batch_sizes]
-    if "friction" in args.scenes:
-        baselines += [dict(c_rollout_row(rough_arm, q0, B, T), scene="friction") for B in batch_sizes]
+    for name in [n for n in rough_scenes if n in args.scenes]:
+        baselines += [dict(c_rollout_row(rough_arm, rough_scenes[name][1], B, T, rough_scenes[name][2]), scene=name) for B in batch_sizes]
     loop = python_loop_row(arm, ref, q0, T)
 
     print(f"\nT = {T} steps, {len(jax.devices())} JAX CPU devices, C MuJoCo {mujoco.__version__} rollout with 2 threads")
@@ -216,10 +217,10 @@ def main():
     for r in rows:
         if r["scene"] == "wall" and (r["precision"], r["B"]) in jt:
             print(f"wall {r['engine']} / free jt, {r['precision']} B={r['B']}: {r['steps_per_s'] / jt[(r['precision'], r['B'])]:.2f}")
-    mjx = {(r["precision"], r["B"]): r["steps_per_s"] for r in rows if r["scene"] == "friction" and r["engine"] == "mjx"}
+    mjx = {(r["scene"], r["precision"], r["B"]): r["steps_per_s"] for r in rows if r["scene"] in rough_scenes and r["engine"] == "mjx"}
     for r in rows:
-        if r["scene"] == "friction" and r["engine"] == "chain" and (r["precision"], r["B"]) in mjx:
-            print(f"friction chain / mjx, {r['precision']} B={r['B']}: {r['steps_per_s'] / mjx[(r['precision'], r['B'])]:.2f}")
+        if r["engine"] == "chain" and (r["scene"], r["precision"], r["B"]) in mjx:
+            print(f"{r['scene']} chain / mjx, {r['precision']} B={r['B']}: {r['steps_per_s'] / mjx[(r['scene'], r['precision'], r['B'])]:.2f}")
     b1 = [r for r in free if r["B"] == 1 and r["precision"] == "f32" and r["law"] == "jt"]
     if b1:
         print(f"\njaximp B=1 f32 / python loop: {b1[0]['steps_per_s'] / loop['steps_per_s']:.2f}x")

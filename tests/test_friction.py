@@ -13,9 +13,11 @@ import pytest
 from jax.test_util import check_grads
 
 import jaximp
-from jaximp import JaximpError, engines, scenario
+from jaximp import JaximpError, engines, rollout, scenario
 from jaximp.engines import friction
+from jaximp.simulate import make_config, prepare_inputs
 from jaximp.staging import stager
+from mujoco_replay import replay_in_c_mujoco
 
 DATA = Path(__file__).parent / "data"
 # Menagerie's franka_fr3/fr3.xml: frictionloss 1.137 on the shoulder and elbow joints, then
@@ -81,7 +83,7 @@ def test_solve_reaches_c_mujocos_optimum_on_random_states(name, request, x64):
 
     def solve(M, a0, dq):
         unstack = jaximp.linalg.unstack
-        a, t, _ = friction.solve(stager(None), [unstack(row) for row in unstack(M)], unstack(a0), unstack(dq),
+        a, t, _, _ = friction.solve(stager(None), [unstack(row) for row in unstack(M)], unstack(a0), unstack(dq),
                               tuple(float(w) for w in m.dof_invweight0), rows)
         return jnp.stack(a), jnp.stack(t)
 
@@ -131,13 +133,96 @@ def test_gradients_match_finite_differences(panda, x64):
     check_grads(jaximp.jit(loss), (K, B, dq0), order=1, modes=("rev", "fwd"), eps=1e-6, atol=1e-5, rtol=1e-4)
 
 
-def test_with_a_wall_it_runs_on_mjx(panda):
-    """Friction and contact together are not on the fast path: auto picks MJX, and asking for the
-    chain says why."""
-    wall = jaximp.Wall(point=(0.5, 0.0, 0.2))
-    assert isinstance(engines.make_engine(panda, 1e-3, wall), engines.MjxEngine)
-    with pytest.raises(JaximpError, match="frictionloss together with contact.*engine='mjx'"):
-        engines.make_engine(panda, 1e-3, wall, "chain")
+def landing(panda, wall_friction):
+    """A move down onto a table 2 mm below the end effector's sphere and across it, fast enough to
+    bounce: ``(reference, gains, wall)``."""
+    p, R = jaximp.ee_pose(panda, panda.home)
+    start = np.concatenate([np.asarray(p), jaximp.rotation.matrix_to_rpy(np.asarray(R))])
+    end = start + np.array([0.04, 0.03, -0.03, 0.0, 0.0, 0.0])
+    ref = jaximp.trajectory.concatenate(jaximp.quintic(start, end, 0.15, 1e-3), jaximp.hold(end, 0.15, 1e-3))
+    gains = jaximp.Gains(K=[1500.0] * 3 + [60.0] * 3, B=[40.0] * 3 + [3.0] * 3)
+    wall = jaximp.Wall(point=(0.0, 0.0, float(p[2]) - 0.012), normal=(0.0, 0.0, 1.0), friction=wall_friction, solref=(0.005, 0.5))
+    return ref, gains, wall
+
+
+@pytest.mark.parametrize("name, wall_friction", [("puma", 0.0), ("puma", 0.6), ("panda", 0.0), ("panda", 0.8)])
+def test_against_a_wall_runs_match_c_mujoco(name, wall_friction, request, x64):
+    """Joint friction and the wall's contact in one solve: the PUMA (damped) pressing on the table
+    and sliding along it, the Panda-like arm (undamped) landing on a table, bouncing and sliding;
+    frictionless and with the friction pyramid. Every step's contact wrench and state as mj_step
+    makes them."""
+    arm = request.getfixturevalue(name)
+    if name == "puma":
+        sc = scenario.wall(arm, duration=0.5, settle=0.2)
+        wall = jaximp.Wall(point=sc.wall.point, normal=sc.wall.normal, friction=wall_friction)
+        q0 = jaximp.solve_ik(arm, np.asarray(sc.reference.position[0]), np.asarray(sc.reference.rotation[0]))
+        ref, gains = sc.reference, sc.gains
+    else:
+        ref, gains, wall = landing(arm, wall_friction)
+        q0 = arm.home
+    assert isinstance(engines.make_engine(arm, 1e-3, wall), engines.ChainEngine)
+    r = jaximp.simulate(arm, ref, gains, q0=q0, scene=wall).numpy()
+    err, touching = replay_in_c_mujoco(arm, wall, r)
+    assert err["force"] < 1e-6 and err["q"] < 1e-9 and err["site"] < 1e-9, err
+    assert touching > 90 and r.F_ext[:, 2].max() > 5.0
+    if wall_friction:
+        assert np.abs(r.F_ext[:, :2]).max() > 1.0  # the wall's friction is felt
+    if name == "panda":
+        fn = r.F_ext[:, 2]
+        onsets, lift_offs = (np.flatnonzero(a & b) for a, b in (((fn[1:] > 0), (fn[:-1] == 0)), ((fn[1:] == 0), (fn[:-1] > 0))))
+        assert len(onsets) and np.any(lift_offs > onsets[0]), "the run should land and lift off"
+
+
+def test_against_a_wall_gradients_match_finite_differences(panda, x64):
+    """Reverse mode through the solve of both kinds of rows (forward mode shares its code with the
+    friction-only test's), the arm pressing on a table
+    (with friction), bouncing off and landing again: w.r.t. the gains, the start's speeds and the wall's
+    stiffness (its solref time constant, a program input)."""
+    p, R = jaximp.ee_pose(panda, panda.home)
+    wall = jaximp.Wall(point=(0.0, 0.0, float(p[2]) - 0.0098), normal=(0.0, 0.0, 1.0), friction=0.5)
+    hold = jaximp.hold((np.asarray(p) - np.array([0.0, 0.0, 0.003]), np.asarray(R)), 0.04, 1e-3)
+    ref, q0, _, f_ext, dt = prepare_inputs(panda, hold, panda.home, None, None, None)
+    engine = engines.make_engine(panda, dt, wall)
+    config = make_config(scene_=wall)
+
+    def loss(K, B, dq0, timeconst):
+        walled = engine.with_plane(jnp.asarray(wall.point), jnp.stack([timeconst, 1.0]))
+        r = rollout.rollout(walled, config, ref, jaximp.Gains(K=K, B=B), q0, dq0, f_ext)
+        return jnp.sum(r.e**2) + 1e-3 * jnp.sum(r.dq**2) + 1e-6 * jnp.sum(r.F_ext**2)
+
+    K, B = jnp.array([4000.0] * 3 + [30.0] * 3), jnp.array([50.0] * 3 + [2.0] * 3)
+    dq0 = jnp.array([0.06, -0.04, 0.05, 0.02, -0.06, 0.04, 0.08])
+    fn = np.asarray(rollout.rollout(engine, config, ref, jaximp.Gains(K=K, B=B), q0, dq0, f_ext).F_ext[:, 2])
+    assert np.sum(fn > 0) > 15 and np.any((fn[1:] > 0) & (fn[:-1] == 0))  # it bounces off and lands again
+    check_grads(jaximp.jit(loss), (K, B, dq0, jnp.asarray(0.01)), order=1, modes=("rev",), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_walls_choose_their_engine(panda):
+    """Joint friction with a wall runs on the fast path; with an elliptic friction cone it needs
+    MJX, and asking for the chain then says so."""
+    assert isinstance(engines.make_engine(panda, 1e-3, jaximp.Wall(point=(0.5, 0.0, 0.2), friction=0.5)), engines.ChainEngine)
+    spec = panda.spec.copy()
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    elliptic = dataclasses.replace(panda, mj_model=spec.compile(), spec=spec, _mjx_cache={})
+    rough = jaximp.Wall(point=(0.5, 0.0, 0.2), friction=0.5)
+    assert isinstance(engines.make_engine(elliptic, 1e-3, rough), engines.MjxEngine)
+    with pytest.raises(JaximpError, match="pyramidal"):
+        engines.make_engine(elliptic, 1e-3, rough, "chain")
+
+
+def test_mjx_engine_differentiates_joint_friction(puma, x64):
+    """On MJX (for models off the fast path) joint friction without a wall is one warm-started
+    Newton iteration per step, so reverse mode works; its gradient against finite differences."""
+    ref = jaximp.hold(scenario.START, 0.03, 1e-3)
+    q0 = jaximp.solve_ik(puma, scenario.START)
+
+    def loss(s, dq0):
+        gains = jaximp.Gains(K=jnp.asarray(scenario.K_DEFAULT) * s[0], B=jnp.asarray(scenario.B_DEFAULT) * s[1])
+        r = jaximp.simulate(puma, ref, gains, q0=q0, dq0=dq0, engine="mjx")
+        return jnp.sum(r.e**2) + 1e-3 * jnp.sum(r.dq**2)
+
+    check_grads(jaximp.jit(loss), (jnp.array([1.5, 1.2]), jnp.array([0.3, -0.4, 0.5, 0.2, -0.3, 0.6])), order=1, modes=("rev",),
+                eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
 def test_regulariser_follows_a_payload(puma):

@@ -6,8 +6,8 @@ Implementations of one small interface (``init``, ``observe``, ``advance``, ``wi
 - :class:`jaximp.engines.mjx.MjxEngine`: MuJoCo MJX, for any model and any scene.
 - :class:`jaximp.engines.chain.ChainEngine`: the fast path for serial chains of hinges, with the
   wall's contact (frictionless, or MuJoCo's pyramidal friction cone) of
-  :mod:`jaximp.engines.contact` solved exactly, or the joints' dry friction of
-  :mod:`jaximp.engines.friction`.
+  :mod:`jaximp.engines.contact` solved exactly, and the joints' dry friction of
+  :mod:`jaximp.engines.friction` (solved together with the contact when there are both).
 
 :func:`make_engine` picks the chain when it applies (``engine="auto"``).
 """
@@ -42,10 +42,9 @@ def with_model_params(engine, params: dict):
 
 
 def chain_covers(arm: Arm, wall: scene.Wall | None) -> bool:
-    """Whether the fast path runs this arm and scene (a wall, with friction on a pyramidal cone, and
-    no joint frictionloss with it)."""
+    """Whether the fast path runs this arm and scene (a wall, with friction on a pyramidal cone)."""
     m = arm.mj_model
-    return not chain_unsupported(m) and (wall is None or (not m.dof_frictionloss.any() and (wall.condim == 1 or m.opt.cone == 0)))
+    return not chain_unsupported(m) and (wall is None or wall.condim == 1 or m.opt.cone == 0)
 
 
 def make_engine(arm: Arm, dt: float, wall, engine: str = "auto"):

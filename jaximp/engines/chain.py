@@ -8,7 +8,8 @@ bodies at trace time and written on scalars, so under ``vmap`` every operation i
 the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
 computes it once. A wall adds its contact (with or without friction), solved exactly by
 :mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as Menagerie's FR3
-ships with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`.
+ships with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`, together with the
+wall's contact rows when there are both.
 """
 
 from __future__ import annotations
@@ -142,8 +143,6 @@ class ChainEngine:
 
     def __post_init__(self):
         why = chain_unsupported(self.arm.mj_model)
-        if self.contact is not None and self.joint_friction is not None:
-            why.append("joint frictionloss together with contact")
         if why:
             raise JaximpError(f"the serial-chain fast path does not cover {self.arm.name}: {'; '.join(why)}; use engine='mjx'")
 
@@ -435,12 +434,15 @@ class ChainEngine:
         dqs = linalg.unstack(dq)
         touch = None
         if plane is not None:
-            # The contact's rows (the normal's, or the friction pyramid's edges), M^-1 of them, the
-            # gap and each row's reference acceleration and regulariser.
+            # The contact's rows (the normal's, or the friction pyramid's edges), the gap and each
+            # row's reference acceleration and regulariser; for its own solve (without joint
+            # friction, which solves them with its rows), M^-1 of the rows and J M^-1 J^T.
             gap = plane.gap(s)
             rows = plane.rows(cols, gap)
-            minv_rows = spd_solve(token, factor, M, rows)
-            A = [[_dot(a, b) for b in minv_rows] for a in rows]
+            minv_rows = A = None
+            if self.joint_friction is None:
+                minv_rows = spd_solve(token, factor, M, rows)
+                A = [[_dot(a, b) for b in minv_rows] for a in rows]
             touch = (rows, minv_rows, A, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
         work = (M, cols, factor, touch, state[2:])
         if needs.minv_jt:
@@ -467,24 +469,29 @@ class ChainEngine:
         jt_f = _stack([total(*(mul(cols[k][r], f[r]) for r in range(6))) for k in range(nv)], dq.dtype)
         force = tau - obs.bias - jnp.asarray(damping, dq.dtype) * dq + jt_f
         qacc = None
-        # The unconstrained acceleration, for the friction or the contact solve (never both).
+        # The unconstrained acceleration, for the constraint solve.
         free = spd_solve(token, factor, M, [linalg.unstack(force)])[0] if self.joint_friction or touch else None
+        if touch is not None:
+            rows, minv_rows, A, gap, aref, R, frame = touch
         if self.joint_friction is not None:
+            # Joint friction's Newton solve, with the contact's rows when there is a wall.
             weight = tuple(float(w) for w in self.arm.mj_model.dof_invweight0) if self.dof_weight is None else self.dof_weight
-            a, torque, warm = friction.solve(stager(token), M, free, linalg.unstack(dq), weight, self.joint_friction, linalg.unstack(warm[0]))
+            contact = None if touch is None else friction.Contact(gap <= 0, rows, aref, R)
+            a, torque, fs, warm = friction.solve(stager(token), M, free, linalg.unstack(dq), weight, self.joint_friction,
+                                                 linalg.unstack(warm[0]), contact)
             warm = (_stack(warm, dq.dtype),)
             if damped:
                 force = force + _stack(torque, dq.dtype)
             else:
                 qacc = _stack(a, dq.dtype)
-        if touch is not None:
-            rows, minv_rows, A, gap, aref, R, frame = touch
+        elif touch is not None:
             # Staged: unstaged, XLA copies the 16 active-set solves into each of their consumers.
             fs = staged(row_forces, token, gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
             if damped:
                 force = force + sum(_stack(row, dq.dtype) * f for row, f in zip(rows, fs))
             else:
                 qacc = _stack(free, dq.dtype) + sum(_stack(m, dq.dtype) * f for m, f in zip(minv_rows, fs))
+        if touch is not None:
             f_ext = f_ext + self.contact.wrench(fs, gap, frame, dq.dtype)
         if qacc is None:
             if damped:

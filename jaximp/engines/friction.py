@@ -14,7 +14,11 @@ steps as MuJoCo's "refsafe" makes it; ``dmax`` the second ``dof_solimp``), and i
 and ``w_i`` MuJoCo's ``dof_invweight0``, the diagonal of ``M^-1`` at ``qpos0``. The friction torque
 is ``-h'(a - aref) = M (a - a0)`` at the optimum.
 
-``c`` is convex and piecewise quadratic, so Newton's method (Hessian ``M + diag(1 / R_i)`` over
+Against a wall the contact's rows (:mod:`jaximp.engines.contact`: the normal's, or the friction
+pyramid's edges) join the same cost, each ``x^2 / (2 R)`` while it pushes (``x = j a - aref <
+0``), as in MuJoCo, and their forces come from the same optimum.
+
+``c`` is convex and piecewise quadratic, so Newton's method (Hessian ``M + sum j^T j / R`` over
 the rows in their quadratic zone), taking the best of a few step sizes, reaches the optimum in a
 few iterations. Those iterations (a ``while_loop``) carry no derivative: one more Newton step from their result,
 differentiated, gives the derivative of the optimum (the implicit function theorem's, exact
@@ -33,11 +37,10 @@ import numpy as np
 from jaximp import linalg
 from jaximp.linalg import is_constant, minus, mul, neg, total
 
-# Newton iterations, and the step sizes tried in each (the best is taken; 0 keeps the iterate).
-# On 400 random states each of the PUMA 560 and a 7-dof arm (tests/test_friction.py's kind),
-# C MuJoCo's optimum took at most 8 steps (99 % within 6); the differentiated step adds one.
+# Newton iterations at most. On 400 random states each of the PUMA 560 and a 7-dof arm
+# (tests/test_friction.py's kind), C MuJoCo's optimum took at most 8 steps (99 % within 6); the
+# differentiated step adds one.
 ITERATIONS = 8
-_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,66 +81,151 @@ def _mv(M, x):
     return [total(*(mul(mij, xj) for mij, xj in zip(row, x))) for row in M]
 
 
-def _newton(M, a, a0, aref, R, rows: DofFriction):
-    """The Newton direction of ``c`` at ``a``, what scoring steps along it needs, and the rows'
-    zones (:func:`_zones`). The Hessian carries no derivative: the direction's is needed
-    only at the optimum, where the gradient it multiplies is zero."""
-    nv = len(a)
-    e = [minus(a[i], a0[i]) for i in range(nv)]
-    g = _mv(M, e)
+def _dot(u, v):
+    return total(*(mul(ui, vi) for ui, vi in zip(u, v)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Contact:
+    """The wall's contact rows in the same solve (:mod:`jaximp.engines.contact` makes them), each
+    one-sided: cost ``x^2 / (2 R)`` while it pushes (``x = j a - aref < 0``), else none.
+
+    Attributes:
+      touching: traced bool, the gap is closed (the rows are idle otherwise).
+      jac: per row, its Jacobian (nv scalars). aref, R: per row.
+    """
+
+    touching: object
+    jac: list
+    aref: list
+    R: list
+
+
+jax.tree_util.register_dataclass(Contact, data_fields=["touching", "jac", "aref", "R"], meta_fields=[])
+
+
+def _residuals(a, aref, rows: DofFriction, contact: Contact | None) -> list:
+    """``x`` per row: ``a_i - aref_i`` of the friction rows (``aref``, ``R``: theirs, here and
+    below), then ``j a - aref`` of the contact rows."""
     x = [minus(a[i], ar) for i, ar in zip(rows.dofs, aref)]
-    zones = _zones(x, R, rows)
-    H = [[mij if is_constant(mij) else jax.lax.stop_gradient(mij) for mij in row] for row in M]
-    for k, i in enumerate(rows.dofs):
-        g[i] = total(g[i], jnp.clip(x[k] / R[k], -rows.loss[k], rows.loss[k]))
-        H[i][i] = total(H[i][i], jnp.where(zones[k] == 0, 1 / jax.lax.stop_gradient(R[k]), 0.0))
-    d = [-di for di in linalg.solve_factored(linalg.cholesky(H), g)]
-    return d, e, x, zones
+    return x if contact is None else x + [minus(_dot(j, a), ar) for j, ar in zip(contact.jac, contact.aref)]
 
 
-def _zones(x, R, rows: DofFriction):
-    """Per row, 0 in the quadratic zone, else the side (-1, 1) of the linear one."""
-    return [jax.lax.stop_gradient(jnp.where(jnp.abs(xk) < Rk * fl, 0, jnp.sign(xk))) for xk, Rk, fl in zip(x, R, rows.loss)]
+def _costs(x, R, rows: DofFriction, contact: Contact | None) -> list:
+    """Each row's cost at residuals ``x``: Huber's for friction, one-sided quadratic for contact."""
+    n = len(rows.dofs)
+    out = [_huber(xk, Rk, fl) for xk, Rk, fl in zip(x, R, rows.loss)]
+    if contact is not None:
+        out += [jnp.where(contact.touching & (xk < 0), 0.5 * xk * xk / Rk, 0.0) for xk, Rk in zip(x[n:], contact.R)]
+    return out
+
+
+def _slopes(x, R, rows: DofFriction, contact: Contact | None) -> list:
+    """Each row's cost's derivative at ``x`` (minus the row's force)."""
+    n = len(rows.dofs)
+    out = [jnp.clip(xk / Rk, -fl, fl) for xk, Rk, fl in zip(x, R, rows.loss)]
+    if contact is not None:
+        out += [jnp.where(contact.touching & (xk < 0), xk / Rk, 0.0) for xk, Rk in zip(x[n:], contact.R)]
+    return out
+
+
+def _zones(x, R, rows: DofFriction, contact: Contact | None) -> list:
+    """Per row, where its cost is quadratic: a friction row 0 there, else the side (-1, 1) of its
+    linear zone; a contact row 1 while it pushes, else 0."""
+    n = len(rows.dofs)
+    out = [jnp.where(jnp.abs(xk) < Rk * fl, 0, jnp.sign(xk)) for xk, Rk, fl in zip(x, R, rows.loss)]
+    if contact is not None:
+        out += [jnp.where(contact.touching & (xk < 0), 1, 0).astype(xk.dtype) for xk in x[n:]]
+    return [jax.lax.stop_gradient(z) for z in out]
 
 
 def _huber(x, R, fl):
     return jnp.where(jnp.abs(x) <= R * fl, 0.5 * x * x / R, fl * jnp.abs(x) - 0.5 * R * fl * fl)
 
 
-def _cost(M, a, a0, aref, R, rows: DofFriction):
+def _newton(M, a, a0, aref, R, rows: DofFriction, contact: Contact | None):
+    """The Newton direction of ``c`` at ``a``, what scoring steps along it needs, and the rows'
+    zones (:func:`_zones`). The Hessian carries no derivative: the direction's is needed
+    only at the optimum, where the gradient it multiplies is zero."""
+    nv = len(a)
+    e = [minus(a[i], a0[i]) for i in range(nv)]
+    g = _mv(M, e)
+    x = _residuals(a, aref, rows, contact)
+    zones = _zones(x, R, rows, contact)
+    slopes = _slopes(x, R, rows, contact)
+    sg = lambda v: v if is_constant(v) else jax.lax.stop_gradient(v)  # noqa: E731
+    H = [[sg(mij) for mij in row] for row in M]
+    for k, i in enumerate(rows.dofs):
+        g[i] = total(g[i], slopes[k])
+        H[i][i] = total(H[i][i], jnp.where(zones[k] == 0, 1 / sg(R[k]), 0.0))
+    if contact is not None:
+        n = len(rows.dofs)
+        for k, j in enumerate(contact.jac):
+            g = [total(gi, mul(ji, slopes[n + k])) for gi, ji in zip(g, j)]
+            w = zones[n + k] / sg(contact.R[k])
+            H = [[total(H[r][c], mul(w, sg(mul(j[r], j[c])))) for c in range(nv)] for r in range(nv)]
+    d = [-di for di in linalg.solve_factored(linalg.cholesky(H), g)]
+    return d, e, x, zones
+
+
+def _cost(M, a, a0, aref, R, rows: DofFriction, contact: Contact | None):
     e = [minus(ai, bi) for ai, bi in zip(a, a0)]
-    return total(mul(0.5, total(*(mul(ei, mi) for ei, mi in zip(e, _mv(M, e))))),
-                 *(_huber(minus(a[i], ar), Rk, fl) for i, ar, Rk, fl in zip(rows.dofs, aref, R, rows.loss)))
+    return total(mul(0.5, _dot(e, _mv(M, e))), *_costs(_residuals(a, aref, rows, contact), R, rows, contact))
 
 
-def _iterate(M, a0, aref, R, warm, rows: DofFriction):
-    """Newton steps from ``warm`` or ``a0``, whichever costs less (as MuJoCo starts), each the
-    best of :data:`_STEPS` along the direction by the cost ``c``, until the full step leaves
-    every row in the zone it was taken for (the optimum: ``c`` equals the step's quadratic model
-    there), at most ``ITERATIONS``. Under ``vmap`` the loop runs until the slowest setting settles
+def _line_search(e, d, x, dx, M, R, rows: DofFriction, contact: Contact | None):
+    """The exact minimiser ``t >= 0`` of ``c(a + t d)``. Along ``d`` the cost is a convex,
+    piecewise quadratic function of ``t`` whose derivative is piecewise linear and increasing, with
+    its kinks where a row changes zone; between the last kink where the derivative is not positive
+    and the first where it is, it is linear, so the zero is found by interpolation (beyond the last
+    kink, by the curvature there). MuJoCo searches the same function by Newton steps; a few fixed
+    step sizes would not do: a contact row's stiffness makes the first step from outside its zone
+    overshoot by orders of magnitude."""
+    Md = _mv(M, d)
+    eMd, dMd = _dot(e, Md), _dot(d, Md)
+    n = len(rows.dofs)
+    # Per row: inverse regulariser (0 for an idle contact), bounds of the slope (a contact row's
+    # is x / R while it pushes, x < 0, then 0) and kinks.
+    inv = [1 / Rk for Rk in R] + ([] if contact is None else [jnp.where(contact.touching, 1 / Rk, 0.0) for Rk in contact.R])
+    lo_f = [-fl for fl in rows.loss] + [-jnp.inf] * (len(x) - n)
+    hi_f = list(rows.loss) + [0.0] * (len(x) - n)
+    per = [jnp.where(dk != 0, 1 / jnp.where(dk != 0, dk, 1.0), 0.0) for dk in dx]
+    kinks = [mul(minus(mul(side * fl, Rk), xk), pk) for xk, pk, Rk, fl in zip(x, per, R, rows.loss) for side in (1.0, -1.0)]
+    kinks += [mul(neg(xk), pk) for xk, pk in zip(x[n:], per[n:])]
+
+    def slope(t):
+        forces = [jnp.clip(mul(total(xk, mul(t, dk)), ik), lo, hi) for xk, dk, ik, lo, hi in zip(x, dx, inv, lo_f, hi_f)]
+        return total(eMd, mul(t, dMd), *(mul(f, dk) for f, dk in zip(forces, dx)))
+
+    # Scalars, not a stacked axis: each kink's terms stay elementwise over the batch and fuse.
+    lo, hi = jnp.zeros_like(eMd), jnp.full_like(eMd, jnp.inf)
+    for t in kinks:
+        t = jnp.maximum(t, 0.0)  # a kink behind (or none: a row not moving) stands at 0
+        rising = slope(t) > 0
+        lo, hi = jnp.where(rising, lo, jnp.maximum(lo, t)), jnp.where(rising, jnp.minimum(hi, t), hi)
+    past = hi < jnp.inf
+    hi = jnp.where(past, hi, lo + 1)
+    s_lo, s_hi = slope(lo), slope(hi)
+    curvature = total(dMd, *(jnp.where(dk < 0, dk * dk * ik, 0.0) for dk, ik in zip(dx[n:], inv[n:])))
+    t = jnp.where(past, lo - s_lo * (hi - lo) / jnp.where(s_hi > s_lo, s_hi - s_lo, 1.0), lo - s_lo / curvature)
+    return jnp.maximum(t, 0.0)
+
+
+def _iterate(M, a0, aref, R, warm, contact, rows: DofFriction):
+    """Newton steps from ``warm`` or ``a0``, whichever costs less (as MuJoCo starts), each with an
+    exact line search (:func:`_line_search`), until the full step leaves every row in the zone it
+    was taken for (the optimum: ``c`` equals the step's quadratic model there), at most
+    ``ITERATIONS``. Under ``vmap`` the loop runs until the slowest setting settles
     (in the default move, from the unconstrained start: 3.5 steps on average, at most 6)."""
 
     def step(a):
-        d, e, x, zones = _newton(M, a, a0, aref, R, rows)
-        Md = _mv(M, d)
-        eMd = total(*(mul(ei, mi) for ei, mi in zip(e, Md)))
-        dMd = total(*(mul(di, mi) for di, mi in zip(d, Md)))
-        dx = [d[i] for i in rows.dofs]
-        # c(a + t d) - 1/2 e^T M e for each step size t; the first of the lowest is taken.
-        t = best = None
-        for size in _STEPS:
-            cost = size * eMd + 0.5 * size * size * dMd + sum(
-                _huber(xk + size * dk, Rk, fl) for xk, dk, Rk, fl in zip(x, dx, R, rows.loss))
-            if t is None:
-                t, best = jnp.full_like(cost, size), cost
-            else:
-                lower = cost < best
-                t, best = jnp.where(lower, size, t), jnp.where(lower, cost, best)
+        d, e, x, zones = _newton(M, a, a0, aref, R, rows, contact)
+        still = None if contact is None else dataclasses.replace(contact, aref=[0.0] * len(contact.aref))
+        dx = _residuals(d, [0.0] * len(aref), rows, still)
         # A full step that leaves every row in its zone lands on the optimum: take it and stop.
-        # (Scoring would not do: at the optimum the costs differ only by rounding.)
-        moved = _zones([total(a[i], d[i], neg(ar)) for i, ar in zip(rows.dofs, aref)], R, rows)
+        moved = _zones([total(xk, dk) for xk, dk in zip(x, dx)], R, rows, contact)
         settled = functools.reduce(jnp.logical_and, [m == z for m, z in zip(moved, zones)])
-        t = jnp.where(settled, 1.0, t)
+        t = jnp.where(settled, 1.0, _line_search(e, d, x, dx, M, R, rows, contact))
         return [total(ai, mul(t, di)) for ai, di in zip(a, d)], settled
 
     def body(carry):
@@ -145,26 +233,29 @@ def _iterate(M, a0, aref, R, warm, rows: DofFriction):
         a, settled = step(a)
         return k + 1, a, settled
 
-    warmer = _cost(M, warm, a0, aref, R, rows) < _cost(M, a0, a0, aref, R, rows)
+    warmer = _cost(M, warm, a0, aref, R, rows, contact) < _cost(M, a0, a0, aref, R, rows, contact)
     start = [jnp.where(warmer, w, a) for w, a in zip(warm, a0)]
     _, a, _ = jax.lax.while_loop(lambda c: (c[0] < ITERATIONS) & ~c[2], body, (0, start, jnp.zeros_like(warmer)))
     return a
 
 
-def solve(stage, M, a0, dq, weight, rows: DofFriction, warm=None) -> tuple[list, list, list]:
-    """The constrained acceleration and the friction torque, ``(a, M (a - a0))``, and the next
-    warm start (nv scalars each), given the mass matrix ``M`` (nested), the unconstrained
-    acceleration ``a0`` and joint speeds ``dq`` (nv scalars each), inverse weights ``weight``
-    (see :meth:`DofFriction.rows`) and a warm start ``warm`` (the previous step's acceleration;
-    None: ``a0``). ``stage``: :func:`jaximp.staging.stager`'s, for each of the two pieces."""
+def solve(stage, M, a0, dq, weight, rows: DofFriction, warm=None, contact: Contact | None = None):
+    """The constrained acceleration ``a``, the constraint torque ``M (a - a0)``, the contact rows'
+    forces (an empty list without ``contact``) and the next warm start (nv scalars each, but the
+    forces), given the mass matrix ``M`` (nested), the unconstrained acceleration ``a0`` and joint
+    speeds ``dq`` (nv scalars each), inverse weights ``weight`` (see :meth:`DofFriction.rows`), a
+    warm start ``warm`` (the previous step's acceleration; None: ``a0``) and the wall's contact
+    rows, solved together with the friction rows. ``stage``: :func:`jaximp.staging.stager`'s,
+    for each of the two pieces."""
     aref, R = rows.rows(dq, weight)
-    frozen = jax.tree_util.tree_map(jax.lax.stop_gradient, (M, a0, aref, R, a0 if warm is None else warm))
+    frozen = jax.tree_util.tree_map(jax.lax.stop_gradient, (M, a0, aref, R, a0 if warm is None else warm, contact))
     a = stage(lambda *args: _iterate(*args, rows), *frozen)
 
-    def last_step(M, a, a0, aref, R):
-        d, _, _, _ = _newton(M, a, a0, aref, R, rows)
+    def last_step(M, a, a0, aref, R, contact):
+        d, _, _, _ = _newton(M, a, a0, aref, R, rows, contact)
         a = [total(ai, di) for ai, di in zip(a, d)]
-        return a, _mv(M, [minus(ai, bi) for ai, bi in zip(a, a0)])
+        forces = [] if contact is None else [-f for f in _slopes(_residuals(a, aref, rows, contact), R, rows, contact)[len(rows.dofs):]]
+        return a, _mv(M, [minus(ai, bi) for ai, bi in zip(a, a0)]), forces
 
-    a_next, torque = stage(last_step, M, a, a0, aref, R)
-    return a_next, torque, a
+    a_next, torque, forces = stage(last_step, M, a, a0, aref, R, contact)
+    return a_next, torque, forces, a

@@ -27,7 +27,8 @@ def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
     """Copy of the arm's model set up for the loop: step ``dt``, Euler, no control clamping (the
     actuator block saturates) and no joint-limit or equality constraints (neither engine models
     them; ``simulate`` checks ``q0`` against the limits); without a scene no contact either, so MJX
-    skips collision and the solver; with one, a single Newton iteration per step."""
+    skips collision and, unless joints have dry friction, the solver. Where the solver runs
+    (contact, or ``frictionloss``), a single Newton iteration per step."""
     m = arm.mj_model.__copy__()
     m.opt.timestep = dt
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
@@ -35,10 +36,10 @@ def sim_model(arm: Arm, dt: float, has_contact: bool) -> mujoco.MjModel:
     m.opt.disableflags |= flags.mjDSBL_CLAMPCTRL | flags.mjDSBL_LIMIT | flags.mjDSBL_EQUALITY
     if not has_contact:
         m.opt.disableflags |= flags.mjDSBL_CONTACT
-    else:
-        # One warm-started Newton iteration: exact while a contact persists, not at its onset
-        # (the README's Engines section); MJX then skips its while_loop, which reverse mode cannot
-        # differentiate.
+    if has_contact or np.any(m.dof_frictionloss > 0):
+        # One warm-started Newton iteration: exact while a contact persists or the joints keep
+        # sticking or sliding, not where that changes (the README's Engines section); MJX then
+        # skips its while_loop, which reverse mode cannot differentiate.
         m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
         m.opt.iterations = 1
         m.opt.ls_iterations = 8
