@@ -48,17 +48,27 @@ def fr3():
     return jaximp.load_arm(DATA / "fr3_like.xml", ee_site="attachment_site")
 
 
+@pytest.fixture(scope="module")
+def panda_direct(panda):
+    """The Panda-like chain with its friction rows' solref in MuJoCo's direct (-stiffness,
+    -damping) form."""
+    spec = panda.spec.copy()
+    for joint in spec.joints:
+        joint.solref_friction = [-200.0, -30.0]
+    return dataclasses.replace(panda, mj_model=spec.compile(), spec=spec, _mjx_cache={})
+
+
 def solver_model(arm):
     m = engines.sim_model(arm, 1e-3, has_contact=False)
     m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 200, 100, 1e-15
     return m
 
 
-@pytest.mark.parametrize("name", ["puma", "panda"])
+@pytest.mark.parametrize("name", ["puma", "panda", "panda_direct"])
 def test_solve_reaches_c_mujocos_optimum_on_random_states(name, request, x64):
     """Random poses, speeds from 1e-3 to 1 rad/s and applied torques up to 3x the friction bound:
     sticking, sliding and mixed joints; the acceleration and friction torque as C MuJoCo's
-    converged Newton solver gives them."""
+    converged Newton solver gives them (with solref in both of MuJoCo's forms)."""
     arm = request.getfixturevalue(name)
     m = solver_model(arm)
     rows = friction.DofFriction.from_model(m, m.opt.timestep)

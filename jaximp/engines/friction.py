@@ -37,10 +37,12 @@ import numpy as np
 from jaximp import linalg
 from jaximp.linalg import is_constant, minus, mul, neg, total
 
-# Newton iterations at most. On 400 random states each of the PUMA 560 and a 7-dof arm
+# Newton iterations at most, and the step sizes tried in each without contact rows (the best is
+# taken; 0 keeps the iterate). On 400 random states each of the PUMA 560 and a 7-dof arm
 # (tests/test_friction.py's kind), C MuJoCo's optimum took at most 8 steps (99 % within 6); the
 # differentiated step adds one.
 ITERATIONS = 8
+_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,9 +180,10 @@ def _line_search(e, d, x, dx, M, R, rows: DofFriction, contact: Contact | None):
     piecewise quadratic function of ``t`` whose derivative is piecewise linear and increasing, with
     its kinks where a row changes zone; between the last kink where the derivative is not positive
     and the first where it is, it is linear, so the zero is found by interpolation (beyond the last
-    kink, by the curvature there). MuJoCo searches the same function by Newton steps; a few fixed
-    step sizes would not do: a contact row's stiffness makes the first step from outside its zone
-    overshoot by orders of magnitude."""
+    kink, by the curvature there). MuJoCo searches the same function by Newton steps. With contact
+    rows the few step sizes of :func:`_best_step` would not do: a contact row's stiffness makes the
+    first step from outside its zone overshoot by orders of magnitude, and every size then costs
+    more than staying put."""
     Md = _mv(M, d)
     eMd, dMd = _dot(e, Md), _dot(d, Md)
     n = len(rows.dofs)
@@ -211,12 +214,32 @@ def _line_search(e, d, x, dx, M, R, rows: DofFriction, contact: Contact | None):
     return jnp.maximum(t, 0.0)
 
 
+def _best_step(e, d, x, dx, M, R, rows: DofFriction):
+    """The best of :data:`_STEPS` along ``d`` by the cost ``c`` (the first of the lowest), for
+    friction rows alone: their slopes are bounded, so the Newton step never overshoots far, and
+    this costs a third less than :func:`_line_search` (a B = 1024 sweep on the PUMA with friction
+    ran at 2.3M steps/s against 1.5M)."""
+    Md = _mv(M, d)
+    eMd, dMd = _dot(e, Md), _dot(d, Md)
+    t = best = None
+    for size in _STEPS:
+        # c(a + t d) - 1/2 e^T M e
+        cost = total(size * eMd, 0.5 * size * size * dMd, *_costs([total(xk, mul(size, dk)) for xk, dk in zip(x, dx)], R, rows, None))
+        if t is None:
+            t, best = jnp.full_like(cost, size), cost
+        else:
+            lower = cost < best
+            t, best = jnp.where(lower, size, t), jnp.where(lower, cost, best)
+    return t
+
+
 def _iterate(M, a0, aref, R, warm, contact, rows: DofFriction):
-    """Newton steps from ``warm`` or ``a0``, whichever costs less (as MuJoCo starts), each with an
-    exact line search (:func:`_line_search`), until the full step leaves every row in the zone it
-    was taken for (the optimum: ``c`` equals the step's quadratic model there), at most
-    ``ITERATIONS``. Under ``vmap`` the loop runs until the slowest setting settles
-    (in the default move, from the unconstrained start: 3.5 steps on average, at most 6)."""
+    """Newton steps from ``warm`` or ``a0``, whichever costs less (as MuJoCo starts), each with a
+    line search (:func:`_line_search` with contact rows, else :func:`_best_step`), until the full
+    step leaves every row in the zone it was taken for (the optimum: ``c`` equals the step's
+    quadratic model there), at most ``ITERATIONS``. Under ``vmap`` the loop runs until the slowest
+    setting settles (in the default move, from the unconstrained start: 3.5 steps on average, at
+    most 6)."""
 
     def step(a):
         d, e, x, zones = _newton(M, a, a0, aref, R, rows, contact)
@@ -225,7 +248,8 @@ def _iterate(M, a0, aref, R, warm, contact, rows: DofFriction):
         # A full step that leaves every row in its zone lands on the optimum: take it and stop.
         moved = _zones([total(xk, dk) for xk, dk in zip(x, dx)], R, rows, contact)
         settled = functools.reduce(jnp.logical_and, [m == z for m, z in zip(moved, zones)])
-        t = jnp.where(settled, 1.0, _line_search(e, d, x, dx, M, R, rows, contact))
+        search = _best_step(e, d, x, dx, M, R, rows) if contact is None else _line_search(e, d, x, dx, M, R, rows, contact)
+        t = jnp.where(settled, 1.0, search)
         return [total(ai, mul(t, di)) for ai, di in zip(a, d)], settled
 
     def body(carry):
