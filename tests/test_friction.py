@@ -58,8 +58,8 @@ def panda_direct(panda):
     return dataclasses.replace(panda, mj_model=spec.compile(), spec=spec, _mjx_cache={})
 
 
-def solver_model(arm):
-    m = engines.sim_model(arm, 1e-3, has_contact=False)
+def solver_model(arm, has_contact=False):
+    m = engines.sim_model(arm, 1e-3, has_contact=has_contact)
     m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance = 200, 100, 1e-15
     return m
 
@@ -141,6 +141,51 @@ def test_gradients_match_finite_differences(panda, x64):
     K, B = jnp.array([600.0] * 3 + [30.0] * 3), jnp.array([50.0] * 3 + [2.0] * 3)
     dq0 = jnp.array([0.3, -0.2, 0.25, 0.1, -0.3, 0.2, 0.4])
     check_grads(jaximp.jit(loss), (K, B, dq0), order=1, modes=("rev", "fwd"), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("warm", ["unconstrained", "perturbed"])
+def test_solve_with_contact_rows_reaches_c_mujocos_optimum_on_random_states(panda, warm, x64):
+    """Joint friction and the friction pyramid's four rows in one solve: random poses about one
+    where the sphere touches a table, random speeds and applied torques, so rows push or not and
+    joints stick or slide; the solve (from the unconstrained acceleration, or from a perturbed
+    warm start) against C MuJoCo's converged solver on the same rows."""
+    p, _ = jaximp.ee_pose(panda, panda.home)
+    wall = jaximp.Wall(point=(0.0, 0.0, float(p[2]) - 0.01), normal=(0.0, 0.0, 1.0), friction=0.8)
+    m = solver_model(jaximp.scene.contact_arm(panda, wall), has_contact=True)
+    rows = friction.DofFriction.from_model(m, m.opt.timestep)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(1)
+    M = np.zeros((m.nv, m.nv))
+    inputs, expected = [], []
+    while len(inputs) < 300:
+        d.qpos[:] = panda.home + rng.normal(0, 0.03, m.nq)
+        d.qvel[:] = rng.normal(0, 1, m.nv) * rng.choice([1e-2, 1e-1, 1.0])
+        d.qfrc_applied[:] = rng.normal(0, 1, m.nv) * m.dof_frictionloss * rng.choice([0.3, 1.0, 3.0, 10.0])
+        mujoco.mj_forward(m, d)
+        if d.ncon != 1:
+            continue
+        mujoco.mj_fullM(m, d, M)
+        contact = d.efc_type == mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL
+        start = d.qacc_smooth + (rng.normal(0, 1, m.nv) * np.abs(d.qacc - d.qacc_smooth) if warm == "perturbed" else 0.0)
+        inputs.append((M.copy(), d.qacc_smooth.copy(), d.qvel.copy(), start, d.efc_J.reshape(d.nefc, m.nv)[contact],
+                       d.efc_aref[contact], d.efc_R[contact]))
+        expected.append((d.qacc.copy(), d.efc_force[contact]))
+    M, a0, dq, start, J, aref, R = (np.stack(x) for x in zip(*inputs))
+    acc, force = (np.stack(x) for x in zip(*expected))
+
+    def solve(M, a0, dq, start, J, aref, R):
+        unstack = jaximp.linalg.unstack
+        rows_c = friction.Contact(jnp.asarray(True), [unstack(j) for j in unstack(J)], unstack(aref), unstack(R))
+        a, _, f, _ = friction.solve(stager(None), [unstack(row) for row in unstack(M)], unstack(a0), unstack(dq),
+                                    tuple(float(w) for w in m.dof_invweight0), rows, unstack(start), rows_c)
+        return jnp.stack(a), jnp.stack(f)
+
+    got_acc, got_force = jax.jit(jax.vmap(solve))(M, a0, dq, start, J, aref, R)
+    np.testing.assert_allclose(got_acc, acc, rtol=1e-9, atol=1e-8)
+    np.testing.assert_allclose(got_force, force, rtol=1e-9, atol=1e-8)
+    # The contact sticks (all four edges push), slides (some do) and lifts off (none does).
+    pushing = np.sum(force > 0, axis=1)
+    assert np.sum(pushing == 4) > 50 and np.sum((pushing > 0) & (pushing < 4)) > 20 and np.any(pushing == 0)
 
 
 def landing(panda, wall_friction):

@@ -39,8 +39,9 @@ from jaximp.linalg import is_constant, minus, mul, neg, total
 
 # Newton iterations at most, and the step sizes tried in each without contact rows (the best is
 # taken; 0 keeps the iterate). On 400 random states each of the PUMA 560 and a 7-dof arm
-# (tests/test_friction.py's kind), C MuJoCo's optimum took at most 8 steps (99 % within 6); the
-# differentiated step adds one.
+# (tests/test_friction.py's kind), C MuJoCo's optimum took at most 8 steps (99 % within 6); with
+# the friction pyramid's rows too (300 random states, from a perturbed warm start) 8 sufficed and
+# 5 did not. The differentiated step adds one.
 ITERATIONS = 8
 _STEPS = (1.0, 0.5, 0.25, 0.125, 0.0)
 
