@@ -19,8 +19,8 @@ pyramid's edges) join the same cost, each ``x^2 / (2 R)`` while it pushes (``x =
 0``), as in MuJoCo, and their forces come from the same optimum.
 
 ``c`` is convex and piecewise quadratic, so Newton's method (Hessian ``M + sum j^T j / R`` over
-the rows in their quadratic zone), taking the best of a few step sizes, reaches the optimum in a
-few iterations. Those iterations (a ``while_loop``) carry no derivative: one more Newton step from their result,
+the rows in their quadratic zone), with a line search along each direction (exact with contact
+rows, the best of a few step sizes without), reaches the optimum in a few iterations. Those iterations (a ``while_loop``) carry no derivative: one more Newton step from their result,
 differentiated, gives the derivative of the optimum (the implicit function theorem's, exact
 while no row changes zone).
 """
