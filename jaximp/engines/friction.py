@@ -124,11 +124,13 @@ def _costs(x, R, rows: DofFriction, contact: Contact | None) -> list:
 
 
 def _slopes(x, R, rows: DofFriction, contact: Contact | None) -> list:
-    """Each row's cost's derivative at ``x`` (minus the row's force)."""
+    """Each row's cost's derivative at ``x`` (minus the row's force): ``x / R`` within a friction
+    row's bound, and a contact row's while it pushes (``x < 0``), else 0. (By ``1 / R``, which
+    XLA computes once for the many calls of :func:`_line_search`.)"""
     n = len(rows.dofs)
-    out = [jnp.clip(xk / Rk, -fl, fl) for xk, Rk, fl in zip(x, R, rows.loss)]
+    out = [jnp.clip(mul(xk, 1 / Rk), -fl, fl) for xk, Rk, fl in zip(x, R, rows.loss)]
     if contact is not None:
-        out += [jnp.where(contact.touching & (xk < 0), xk / Rk, 0.0) for xk, Rk in zip(x[n:], contact.R)]
+        out += [jnp.minimum(mul(xk, jnp.where(contact.touching, 1 / Rk, 0.0)), 0.0) for xk, Rk in zip(x[n:], contact.R)]
     return out
 
 
@@ -188,18 +190,13 @@ def _line_search(e, d, x, dx, M, R, rows: DofFriction, contact: Contact | None):
     Md = _mv(M, d)
     eMd, dMd = _dot(e, Md), _dot(d, Md)
     n = len(rows.dofs)
-    # Per row: inverse regulariser (0 for an idle contact), bounds of the slope (a contact row's
-    # is x / R while it pushes, x < 0, then 0) and kinks.
-    inv = [1 / Rk for Rk in R] + ([] if contact is None else [jnp.where(contact.touching, 1 / Rk, 0.0) for Rk in contact.R])
-    lo_f = [-fl for fl in rows.loss] + [-jnp.inf] * (len(x) - n)
-    hi_f = list(rows.loss) + [0.0] * (len(x) - n)
     per = [jnp.where(dk != 0, 1 / jnp.where(dk != 0, dk, 1.0), 0.0) for dk in dx]
     kinks = [mul(minus(mul(side * fl, Rk), xk), pk) for xk, pk, Rk, fl in zip(x, per, R, rows.loss) for side in (1.0, -1.0)]
     kinks += [mul(neg(xk), pk) for xk, pk in zip(x[n:], per[n:])]
 
     def slope(t):
-        forces = [jnp.clip(mul(total(xk, mul(t, dk)), ik), lo, hi) for xk, dk, ik, lo, hi in zip(x, dx, inv, lo_f, hi_f)]
-        return total(eMd, mul(t, dMd), *(mul(f, dk) for f, dk in zip(forces, dx)))
+        slopes = _slopes([total(xk, mul(t, dk)) for xk, dk in zip(x, dx)], R, rows, contact)
+        return total(eMd, mul(t, dMd), *(mul(sk, dk) for sk, dk in zip(slopes, dx)))
 
     # Scalars, not a stacked axis: each kink's terms stay elementwise over the batch and fuse.
     lo, hi = jnp.zeros_like(eMd), jnp.full_like(eMd, jnp.inf)
@@ -210,7 +207,8 @@ def _line_search(e, d, x, dx, M, R, rows: DofFriction, contact: Contact | None):
     past = hi < jnp.inf
     hi = jnp.where(past, hi, lo + 1)
     s_lo, s_hi = slope(lo), slope(hi)
-    curvature = total(dMd, *(jnp.where(dk < 0, dk * dk * ik, 0.0) for dk, ik in zip(dx[n:], inv[n:])))
+    curvature = dMd if contact is None else \
+        total(dMd, *(jnp.where(contact.touching & (dk < 0), dk * dk / Rk, 0.0) for dk, Rk in zip(dx[n:], contact.R)))
     t = jnp.where(past, lo - s_lo * (hi - lo) / jnp.where(s_hi > s_lo, s_hi - s_lo, 1.0), lo - s_lo / curvature)
     return jnp.maximum(t, 0.0)
 
