@@ -42,8 +42,9 @@ def _info(args) -> int:
 
 
 def read_gains(path):
-    """Gains from a JSON file with keys ``K``, ``B`` and optionally ``F_d`` (lists)."""
-    from jaximp.control import Gains
+    """Gains from a JSON file with keys ``K``, ``B`` and optionally ``F_d``, ``force_kp``,
+    ``force_ki`` (lists)."""
+    from jaximp.control import FORCE_GAINS, Gains
 
     path = Path(path)
     if not path.is_file():
@@ -52,17 +53,21 @@ def read_gains(path):
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise JaximpError(f"gains file {path} is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict) or not {"K", "B"} <= set(data) or set(data) - {"K", "B", "F_d"}:
+    optional = ("F_d",) + FORCE_GAINS
+    if not isinstance(data, dict) or not {"K", "B"} <= set(data) or set(data) - {"K", "B", *optional}:
         keys = sorted(data) if isinstance(data, dict) else type(data).__name__
-        raise JaximpError(f"gains file {path} must hold keys K, B and optionally F_d; got {keys}")
-    return Gains(K=data["K"], B=data["B"], F_d=data.get("F_d"))
+        raise JaximpError(f"gains file {path} must hold keys K, B and optionally {', '.join(optional)}; got {keys}")
+    return Gains(K=data["K"], B=data["B"], **{name: data.get(name) for name in optional})
 
 
 def write_gains(path, gains) -> None:
-    """Write ``gains`` as JSON (keys ``K``, ``B``, ``F_d``, as lists), the format ``--gains`` reads."""
+    """Write ``gains`` as JSON (keys ``K``, ``B``, ``F_d`` and the force gains if set, as lists),
+    the format ``--gains`` reads."""
     import numpy as np
 
-    data = {"K": np.asarray(gains.K).tolist(), "B": np.asarray(gains.B).tolist(), "F_d": np.asarray(gains.F_d).tolist()}
+    from jaximp.control import GAIN_FIELDS
+
+    data = {name: np.asarray(getattr(gains, name)).tolist() for name in GAIN_FIELDS if getattr(gains, name) is not None}
     Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
@@ -396,7 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_info)
 
     sim = sub.add_parser("simulate", help="run the closed loop and write results and figures")
-    _run_options(sim, "JSON file with K, B (and optionally F_d) as lists")
+    _run_options(sim, "JSON file with K, B (and optionally F_d, force_kp, force_ki) as lists")
     sim.add_argument("--f-ext", choices=["none", "step", "ramp", "pulse"], default="none", help="external wrench profile")
     sim.add_argument("--f-ext-wrench", type=_floats6, default=[0, 0, -10, 0, 0, 0], help="its wrench, 6 numbers (N, N m)")
     sim.add_argument("--f-ext-t0", type=float, default=2.0, help="profile start time (s)")

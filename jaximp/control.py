@@ -48,6 +48,8 @@ from jaximp.errors import JaximpError
 from jaximp.observation import Needs
 
 LAWS = ("jt", "full", "hybrid", "admittance")
+FORCE_GAINS = ("force_kp", "force_ki")
+GAIN_FIELDS = ("K", "B", "F_d") + FORCE_GAINS
 COMPENSATIONS = ("bias", "gravity")
 FRAMES = ("base", "tool")
 
@@ -64,6 +66,11 @@ class Gains:
         diagonal settings as ``(6, 6, 6)`` matrices (as :mod:`jaximp.sampling` does).
       B: damping, same shapes (N s/m, N m s/rad).
       F_d: desired contact wrench ``(6,)`` (N, N m), default zero; ``(B, 6)`` when batched.
+      force_kp, force_ki: the hybrid law's force gains per task axis of its force frame,
+        proportional (N per N) and integral (1/s): a number or ``(6,)``, ``(B, 6)`` when batched;
+        default None, :class:`LawConfig`'s ``force_kp`` and ``force_ki`` on every axis. Given
+        here, they are inputs of the compiled program: swept, tuned and differentiated like K
+        and B (only the force axes read them).
 
     Example:
       >>> g = Gains(K=[100, 100, 100, 10, 10, 10], B=[10, 10, 10, 1, 1, 1])
@@ -78,16 +85,24 @@ class Gains:
     K: jax.Array
     B: jax.Array
     F_d: jax.Array | None = None
+    force_kp: jax.Array | None = None
+    force_ki: jax.Array | None = None
 
     def __post_init__(self):
-        if not (pytree.is_concrete(self.K) and pytree.is_concrete(self.B)):
+        if not all(pytree.is_concrete(getattr(self, name)) for name in ("K", "B") + FORCE_GAINS
+                   if getattr(self, name) is not None):
             # Built from traced values (e.g. a tuning parameterisation, or a user's jax.grad):
             # not checked; numbers given beside them become arrays of the traced one's type.
-            dtype = (self.K if not pytree.is_concrete(self.K) else self.B).dtype
-            for name in ("K", "B", "F_d"):
+            dtype = next(v for v in (getattr(self, n) for n in ("K", "B") + FORCE_GAINS)
+                         if v is not None and not pytree.is_concrete(v)).dtype
+            for name in GAIN_FIELDS:
                 value = getattr(self, name)
-                if value is not None and not isinstance(value, jax.Array):
-                    object.__setattr__(self, name, jnp.asarray(value, dtype))
+                if value is None:
+                    continue
+                value = value if isinstance(value, jax.Array) else jnp.asarray(value, dtype)
+                if name in FORCE_GAINS and value.ndim == 0:
+                    value = jnp.broadcast_to(value, _batch(self.K) + (6,))
+                object.__setattr__(self, name, value)
             if self.F_d is None:
                 object.__setattr__(self, "F_d", jnp.zeros(_batch(self.K) + (6,), self.K.dtype))
             return
@@ -96,18 +111,18 @@ class Gains:
         F_d = np.zeros(6) if self.F_d is None else np.asarray(self.F_d, dtype=float)
         if F_d.shape[-1:] != (6,) or F_d.ndim > 2 or not np.all(np.isfinite(F_d)):
             raise JaximpError(f"F_d must be a finite (6,) wrench [Fx, Fy, Fz, Mx, My, Mz] (or (B, 6)), got shape {F_d.shape}")
-        # One batch shape for all three, so every leaf can be vmapped along axis 0.
-        shapes = [_batch(K), _batch(B), F_d.shape[:-1]]
+        force = {name: _force_gain_array(getattr(self, name), name) for name in FORCE_GAINS if getattr(self, name) is not None}
+        # One batch shape for all, so every leaf can be vmapped along axis 0.
+        shapes = [_batch(K), _batch(B), F_d.shape[:-1]] + [a.shape[:-1] for a in force.values()]
         try:
             batch = np.broadcast_shapes(*shapes)
         except ValueError:
-            raise JaximpError(f"K, B and F_d have incompatible batch shapes {shapes}") from None
-        K = np.broadcast_to(K, batch + K.shape[len(_batch(K)) :]).copy()
-        B = np.broadcast_to(B, batch + B.shape[len(_batch(B)) :]).copy()
-        F_d = np.broadcast_to(F_d, batch + (6,)).copy()
-        object.__setattr__(self, "K", K)
-        object.__setattr__(self, "B", B)
-        object.__setattr__(self, "F_d", F_d)
+            raise JaximpError(f"K, B, F_d{''.join(', ' + n for n in force)} have incompatible batch shapes {shapes}") from None
+        object.__setattr__(self, "K", np.broadcast_to(K, batch + K.shape[len(_batch(K)) :]).copy())
+        object.__setattr__(self, "B", np.broadcast_to(B, batch + B.shape[len(_batch(B)) :]).copy())
+        object.__setattr__(self, "F_d", np.broadcast_to(F_d, batch + (6,)).copy())
+        for name, a in force.items():
+            object.__setattr__(self, name, np.broadcast_to(a, batch + (6,)).copy())
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -130,6 +145,16 @@ def as_matrix(g):
     """A ``(..., 6)`` diagonal or ``(..., 6, 6)`` gain as a ``(..., 6, 6)`` matrix."""
     g = jnp.asarray(g)
     return g if _is_matrix(g) else g[..., :, None] * jnp.eye(6, dtype=g.dtype)
+
+
+def _force_gain_array(value, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    unit = "N per N" if name == "force_kp" else "1/s"
+    if not (a.ndim == 0 or (a.shape[-1:] == (6,) and a.ndim <= 2)):
+        raise JaximpError(f"{name} must be a number or one value per task axis, (6,) or (B, 6) ({unit}); got shape {a.shape}")
+    if not np.all(np.isfinite(a) & (a >= 0)):
+        raise JaximpError(f"{name} must be finite and non-negative ({unit}); got {a.tolist()}")
+    return np.broadcast_to(a, a.shape if a.ndim else (6,))
 
 
 def _gain_array(value, name: str) -> np.ndarray:
@@ -181,8 +206,9 @@ class LawConfig:
         turning with it: pressing along the tool's own axis).
       motion_law: for ``law="hybrid"``, the impedance law on the motion axes: ``"jt"`` or
         ``"full"`` (with the task inertia, Khatib's operational-space form).
-      force_kp: proportional gain on the force error (dimensionless, N per N).
-      force_ki: integral gain on the force error (1/s).
+      force_kp: proportional gain on the force error (dimensionless, N per N), on every force
+        axis, for gains that do not give their own (:class:`Gains` ``force_kp``).
+      force_ki: integral gain on the force error (1/s), likewise (:class:`Gains` ``force_ki``).
       force_integral_limit: bound on the force-error integral's contribution (N, N m): the
         anti-windup clamp.
       admittance_mass: for ``law="admittance"``, the virtual inertia ``M_d`` of the compliant
@@ -384,9 +410,17 @@ def advance_state(config: LawConfig, gains: Gains, state, obs, ref, force, dt, s
     if config.law != "hybrid":
         return state
     S = jnp.asarray(config.force_axes, state.dtype)
-    limit = config.force_integral_limit / max(config.force_ki, 1e-12)
+    _, ki = _force_gains(config, gains, state.dtype)
+    limit = config.force_integral_limit / jnp.maximum(ki, 1e-12)
     error = _to_axes(_tool_frame(config, obs), gains.F_d + force)
     return jnp.clip(state + dt * S * error, -limit, limit)
+
+
+def _force_gains(config: LawConfig, gains: Gains, dtype):
+    """The hybrid law's ``(k_p, k_i)``, ``(6,)`` each along the force frame's axes: the gains'
+    own, else the config's on every axis."""
+    return tuple(jnp.full(6, getattr(config, name), dtype) if getattr(gains, name) is None else getattr(gains, name)
+                 for name in FORCE_GAINS)
 
 
 def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction=None, state=None, force=None, servo=None):
@@ -414,8 +448,9 @@ def torque(obs, ref, gains: Gains, config: LawConfig, rest, token=None, friction
     F = impedance_wrench(gains, e, de)
     if config.law == "hybrid":
         frame = _tool_frame(config, obs)
-        F = F + _select(config, frame, gains.F_d + config.force_kp * (gains.F_d + force) + _times(gains.B, de) - F) \
-            + _from_axes(frame, config.force_ki * state)
+        kp, ki = _force_gains(config, gains, e.dtype)
+        F = F + _select(config, frame, gains.F_d + _from_axes(frame, kp * _to_axes(frame, gains.F_d + force)) + _times(gains.B, de) - F) \
+            + _from_axes(frame, ki * state)
         # Khatib's form: the task inertia accelerates the motion axes only.
         a_d = a_d - _select(config, frame, a_d)
     J = obs.jacobian

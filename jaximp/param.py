@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaximp.control import Gains
+from jaximp.control import FORCE_GAINS, Gains, LawConfig
 from jaximp.errors import JaximpError
 from jaximp.schedule import ContactGains, GainSchedule, check_band, smooth_basis
 
@@ -177,6 +177,53 @@ class ContactSwitch:
     def gains(self, params: dict, F_d) -> ContactGains:
         return ContactGains(free=self.inner.gains(params["free"], F_d), contact=self.inner.gains(params["contact"], F_d),
                             threshold=self.threshold, width=self.width)
+
+
+@dataclasses.dataclass(frozen=True)
+class ForceGains:
+    """The hybrid law's force gains tuned with the impedance gains: K and B in the
+    parameterisation ``inner`` (default :class:`Diagonal`) and, on each force-controlled axis
+    (``axes``, the law's ``LawConfig.force_axes``), ``force_kp`` in ``kp_bounds`` (N per N) and
+    ``force_ki`` in ``ki_bounds`` (1/s), bounded logs as in :class:`Diagonal`: 14 parameters with
+    one force axis. They start from ``gains0``'s force gains, else from :class:`LawConfig`'s
+    defaults; the other axes' force gains are 0 (the law does not read them).
+
+    Example:
+      >>> force = ForceGains(kp_bounds=(0.01, 10.0), ki_bounds=(0.1, 1000.0))
+      >>> g = force.gains(force.init(Gains(K=[100] * 6, B=[10] * 6, force_ki=40.0)), F_d=np.zeros(6))
+      >>> round(float(g.force_kp[2]), 3), round(float(g.force_ki[2]), 3), float(g.force_ki[0])
+      (0.5, 40.0, 0.0)
+    """
+
+    inner: object = Diagonal()
+    axes: tuple = (False, False, True, False, False, False)
+    kp_bounds: tuple = (0.01, 10.0)
+    ki_bounds: tuple = (0.1, 1000.0)
+
+    def __post_init__(self):
+        if not isinstance(self.inner, (Diagonal, DampingRatio, Cholesky)):
+            raise JaximpError("ForceGains's inner parameterisation must give constant gains: Diagonal, DampingRatio or Cholesky")
+        axes = tuple(self.axes)
+        if len(axes) != 6 or not all(isinstance(a, (bool, np.bool_)) for a in axes) or not any(axes):
+            raise JaximpError(f"ForceGains axes must be 6 booleans with at least one force axis, got {self.axes!r}")
+        object.__setattr__(self, "axes", tuple(bool(a) for a in axes))
+        object.__setattr__(self, "kp_bounds", _check_bounds(self.kp_bounds, "kp_bounds"))
+        object.__setattr__(self, "ki_bounds", _check_bounds(self.ki_bounds, "ki_bounds"))
+
+    def init(self, gains: Gains) -> dict:
+        axes = np.flatnonzero(self.axes)
+        defaults = LawConfig()
+        start = {name: np.full(6, getattr(defaults, name)) if getattr(gains, name) is None else np.asarray(getattr(gains, name), float)
+                 for name in FORCE_GAINS}
+        return {"inner": self.inner.init(gains), "force_kp": _to_bounded(start["force_kp"][axes], self.kp_bounds),
+                "force_ki": _to_bounded(start["force_ki"][axes], self.ki_bounds)}
+
+    def gains(self, params: dict, F_d) -> Gains:
+        axes = np.flatnonzero(self.axes)
+        on_axes = lambda v: jnp.zeros(6, v.dtype).at[axes].set(v)  # noqa: E731
+        return dataclasses.replace(self.inner.gains(params["inner"], F_d),
+                                   force_kp=on_axes(_from_bounded(params["force_kp"], self.kp_bounds)),
+                                   force_ki=on_axes(_from_bounded(params["force_ki"], self.ki_bounds)))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import pytree
-from jaximp.control import Gains
+from jaximp.control import FORCE_GAINS, GAIN_FIELDS, Gains
 from jaximp.errors import JaximpError
 
 
@@ -119,7 +119,7 @@ def smooth_basis(periods: int, knots: int) -> np.ndarray:
 class ContactGains:
     """Gains scheduled on the contact state: ``free`` while the measured contact force is small,
     ``contact`` once it passes ``threshold``, blended smoothly in between:
-    ``g = (1 - s) free + s contact`` (K, B and F_d alike), ``s`` rising from 0 at
+    ``g = (1 - s) free + s contact`` (K, B, F_d and force gains alike), ``s`` rising from 0 at
     ``|f| = threshold - width`` to 1 at ``threshold + width`` along a smoothstep (C1), ``|f|`` the
     magnitude of the measured external force (the wrench's first three entries, measured one
     period late, as the hybrid law reads it). Away from contact the gains are exactly ``free``.
@@ -153,6 +153,9 @@ class ContactGains:
         if np.shape(self.free.K) != np.shape(self.contact.K) or np.shape(self.free.B) != np.shape(self.contact.B):
             raise JaximpError("ContactGains free and contact gains must have the same form: both diagonal (6,) or "
                               f"both full (6, 6), got K {np.shape(self.free.K)} and {np.shape(self.contact.K)}")
+        for name in FORCE_GAINS:
+            if (getattr(self.free, name) is None) != (getattr(self.contact, name) is None):
+                raise JaximpError(f"ContactGains: give {name} for both free and contact gains, or for neither")
         check_band(self.threshold, self.width, "ContactGains")
 
     @property
@@ -171,9 +174,8 @@ class ContactGains:
         magnitude = jnp.sqrt(jnp.sum(f[:3] ** 2) + 1e-12)  # smooth at zero force
         u = jnp.clip((magnitude - self.threshold + self.width) / (2 * self.width), 0.0, 1.0)
         s = u * u * (3 - 2 * u)
-        mix = lambda a, b: (1 - s) * a + s * b  # noqa: E731
-        return Gains(K=mix(self.free.K, self.contact.K), B=mix(self.free.B, self.contact.B),
-                     F_d=mix(self.free.F_d, self.contact.F_d))
+        mix = lambda a, b: None if a is None else (1 - s) * a + s * b  # noqa: E731
+        return Gains(**{name: mix(getattr(self.free, name), getattr(self.contact, name)) for name in GAIN_FIELDS})
 
 
 def check_band(threshold, width, owner: str) -> None:

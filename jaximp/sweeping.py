@@ -23,7 +23,7 @@ from jaximp import devices as _devices
 from jaximp import metrics as _metrics
 from jaximp import rollout
 from jaximp.arm import Arm, payload_template
-from jaximp.control import Gains
+from jaximp.control import FORCE_GAINS, GAIN_FIELDS, Gains
 from jaximp.errors import JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.engines import make_engine, with_model_params
@@ -87,15 +87,18 @@ class SweepResult:
         return int(np.argmin(values))
 
     def columns(self) -> dict:
-        """The table as ``{column: (B,) array}``: diagonal K and B, F_d, metrics, divergence."""
+        """The table as ``{column: (B,) array}``: diagonal K and B, F_d, the force gains if set, metrics,
+        divergence."""
         K, B = (np.asarray(m) for m in self.gains.matrices())
         cols = {}
         for i in range(6):
             cols[f"K{i}"] = K[:, i, i]
         for i in range(6):
             cols[f"B{i}"] = B[:, i, i]
-        for i in range(6):
-            cols[f"F_d{i}"] = np.asarray(self.gains.F_d)[:, i]
+        for name in ("F_d",) + FORCE_GAINS:
+            if getattr(self.gains, name) is not None:
+                for i in range(6):
+                    cols[f"{name}{i}"] = np.asarray(getattr(self.gains, name))[:, i]
         cols.update({k: np.asarray(v) for k, v in self.metrics.items()})
         cols["diverged"] = np.asarray(self.diverged)
         cols["diverged_step"] = np.asarray(self.diverged_step)
@@ -122,7 +125,7 @@ class SweepResult:
     def _save_npz(self, path: Path, **extra) -> None:
         arrays = {f"metric_{k}": np.asarray(v) for k, v in self.metrics.items()}
         arrays.update(
-            K=np.asarray(self.gains.K), B=np.asarray(self.gains.B), F_d=np.asarray(self.gains.F_d),
+            {name: np.asarray(getattr(self.gains, name)) for name in GAIN_FIELDS if getattr(self.gains, name) is not None},
             diverged=np.asarray(self.diverged), diverged_step=np.asarray(self.diverged_step),
             format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION), **extra,
         )
@@ -131,7 +134,8 @@ class SweepResult:
 
 def _from_arrays(data: dict) -> SweepResult:
     metrics = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
-    return SweepResult(Gains(K=data["K"], B=data["B"], F_d=data["F_d"]), metrics, data["diverged"], data["diverged_step"])
+    gains = Gains(**{name: data[name] for name in GAIN_FIELDS if name in data})
+    return SweepResult(gains, metrics, data["diverged"], data["diverged_step"])
 
 
 def load_sweep(path) -> SweepResult:
@@ -327,7 +331,7 @@ def sweep(
         save_to = Path(save_to)
         if save_to.suffix != ".npz" or keep != "metrics":
             raise JaximpError(f"save_to must be a .npz path and needs keep='metrics', got {str(save_to)!r} with keep={keep!r}")
-        inputs = [gains_np.K, gains_np.B, gains_np.F_d, *jax.tree_util.tree_leaves(ref)]
+        inputs = [*jax.tree_util.tree_leaves(gains_np), *jax.tree_util.tree_leaves(ref)]
         inputs += [per_setting_inputs[k] if k in in_axes else shared[k] for k in SCENARIO_AXES]
         inputs += ([] if payload is None else [payload]) + ([] if walls is None else walls)
         fp = fingerprint(arm, (config, names, float(dt)), inputs)

@@ -31,11 +31,11 @@ from jaximp import compile as _compile
 from jaximp import devices as _devices
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
-from jaximp.control import Gains
+from jaximp.control import FORCE_GAINS, Gains
 from jaximp.errors import JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.objectives import Objective
-from jaximp.param import Diagonal
+from jaximp.param import Diagonal, ForceGains
 from jaximp.result import Result
 from jaximp.scenario import Scenario
 from jaximp.schedule import ContactGains, GainSchedule
@@ -159,13 +159,13 @@ def _scale_grid(param, gains0: Gains, population: int) -> np.ndarray:
     setting that the parameterisation cannot hold (below a minimum it keeps) is ``gains0`` too."""
     n_K = math.isqrt(population - 1)
     n_B = (population - 1) // n_K
-    K0, B0, F_d = (np.asarray(a, float) for a in (gains0.K, gains0.B, gains0.F_d))
+    K0, B0 = (np.asarray(a, float) for a in (gains0.K, gains0.B))
     x0 = np.asarray(ravel_pytree(param.init(gains0))[0], float)
     xs = [x0]
     for a in np.logspace(*SCALE_DECADES, n_K):
         for b in np.logspace(*SCALE_DECADES, n_B):
             try:
-                xs.append(np.asarray(ravel_pytree(param.init(Gains(K=K0 * a, B=B0 * b, F_d=F_d)))[0], float))
+                xs.append(np.asarray(ravel_pytree(param.init(dataclasses.replace(gains0, K=K0 * a, B=B0 * b)))[0], float))
             except JaximpError:
                 xs.append(x0)
     return np.stack(xs + [x0] * (population - len(xs)))
@@ -375,7 +375,7 @@ def _checked(gains):
     if isinstance(gains, ContactGains):
         return ContactGains(free=_checked(gains.free), contact=_checked(gains.contact), threshold=float(gains.threshold),
                             width=float(gains.width))
-    return type(gains)(K=gains.K, B=gains.B, F_d=gains.F_d)
+    return dataclasses.replace(gains)
 
 
 def _descent_step(problem: _Problem, optimizer, starts: int):
@@ -796,6 +796,11 @@ def tune(
         raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
     if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
+    held = [name for name in FORCE_GAINS if getattr(gains0, name) is not None]
+    if held and not isinstance(param, ForceGains):
+        raise JaximpError(f"tune searches K and B (param=); gains0 gives {' and '.join(held)}, which it would not tune: "
+                          "tune them too with param=jaximp.param.ForceGains(...), or hold them with "
+                          "law_config=LawConfig(force_kp=..., force_ki=...)")
     if not (time_budget is None or (isinstance(time_budget, (int, float)) and not isinstance(time_budget, bool)
                                     and 0 < time_budget < np.inf)):
         raise JaximpError(f"time_budget must be a positive number of seconds, got {time_budget!r}")
@@ -935,7 +940,7 @@ def _settings_batch(gains):
             return jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x, float) for x in a]), *gains), True
         except (ValueError, TypeError):
             raise JaximpError("the settings in a list of gains must have one form: all diagonal or all full, "
-                              "schedules of the same length") from None
+                              "all with force gains or none, schedules of the same length") from None
     batch_shape = gains.batch_shape if isinstance(gains, Gains) else ()
     if not isinstance(gains, _SETTINGS) or len(batch_shape) > 1:
         raise JaximpError("gains must be jaximp.Gains (optionally with one leading axis of settings), a GainSchedule, "

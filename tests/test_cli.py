@@ -164,6 +164,18 @@ def test_sweep_writes_table_figures_and_best_gains(tmp_path, capsys):
     assert "--k-scale takes LO HI N with 0 < LO <= HI" in capsys.readouterr().err
 
 
+def test_gains_file_keeps_the_force_gains(tmp_path):
+    from jaximp.cli import read_gains, write_gains
+
+    gains = jaximp.Gains(K=[100] * 6, B=[10] * 6, F_d=[0, 0, -5, 0, 0, 0], force_kp=0.2, force_ki=[0, 0, 30, 0, 0, 0])
+    write_gains(tmp_path / "gains.json", gains)
+    back = read_gains(tmp_path / "gains.json")
+    for name in ("K", "B", "F_d", "force_kp", "force_ki"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(gains, name))
+    write_gains(tmp_path / "plain.json", jaximp.Gains(K=[100] * 6, B=[10] * 6))
+    assert read_gains(tmp_path / "plain.json").force_kp is None
+
+
 def test_sweep_latin_hypercube_skips_the_grid_figure(tmp_path, capsys):
     out = tmp_path / "lhs"
     assert main(["sweep", "--duration", "0.2", "--lhs", "4", "--out", str(out)]) == 0

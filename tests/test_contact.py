@@ -308,6 +308,28 @@ def test_force_laws_sweep_over_their_set_points(arm, law):
     np.testing.assert_allclose(np.asarray(res.trajectories.F_ext)[2], np.asarray(alone.F_ext), atol=0.05)
 
 
+def test_force_gains_in_gains_sweep_and_match_the_config_s(arm, tmp_path):
+    """The hybrid law's force gains given per setting in Gains, through one compiled sweep: the
+    row with LawConfig's default gains is the run those give; an integral gain on an axis that is
+    not force-controlled (x) changes nothing, so that row is the row without one, and the
+    integral on z changes the force. The table saves and loads them."""
+    sc = scenario.wall(arm, duration=0.2, settle=0.3)
+    lower = dataclasses.replace(sc.wall, point=(sc.wall.point[0], sc.wall.point[1], sc.wall.point[2] - 0.01))
+    q0 = start_pose(arm, sc)
+    ki = np.array([[20.0] * 6, [20.0] + [0.0] * 5, [0.0] * 6])
+    gains = jaximp.Gains(K=np.tile(sc.gains.K, (3, 1)), B=np.tile(sc.gains.B, (3, 1)), F_d=np.tile(sc.gains.F_d, (3, 1)),
+                         force_kp=0.5, force_ki=ki)
+    res = jaximp.sweep(arm, sc.reference, gains, q0=q0, scene=lower, law="hybrid", keep="trajectories", stride=1)
+    F = np.asarray(res.trajectories.F_ext)
+    config = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=lower, law="hybrid")
+    np.testing.assert_allclose(F[0], np.asarray(config.F_ext), atol=1e-3)
+    np.testing.assert_array_equal(F[1], F[2])
+    assert np.max(np.abs(F[0, :, 2] - F[2, :, 2])) > 1.0
+    back = jaximp.load_sweep(res.save(tmp_path / "sweep.npz"))
+    np.testing.assert_array_equal(back.gains.force_ki, ki)
+    assert back.gains.force_kp is not None and "force_ki0" in res.columns()
+
+
 def _hold_on_lowered_table(arm, seconds):
     """The wall scene with the table 1 mm below the held start pose, pressing down: the contact
     starts mid-way. ``(scenario, wall, reference, q0)``."""
@@ -370,6 +392,11 @@ def test_tune_finds_contact_gains_and_refuses_bad_ones(arm):
         jaximp.ContactGains(free=sc.gains, contact=full)
     with pytest.raises(JaximpError, match="width .* must be at most threshold"):
         jaximp.ContactGains(free=sc.gains, contact=sc.gains, threshold=1.0, width=2.0)
+    pressing = dataclasses.replace(sc.gains, force_kp=np.full(6, 0.2), force_ki=np.full(6, 40.0))
+    with pytest.raises(JaximpError, match="give force_kp for both free and contact gains, or for neither"):
+        jaximp.ContactGains(free=sc.gains, contact=pressing)
+    both = jaximp.ContactGains(free=dataclasses.replace(pressing, force_ki=np.full(6, 10.0)), contact=pressing)
+    np.testing.assert_allclose(both.blend([0.0, 0.0, 9.0, 0.0, 0.0, 0.0]).force_ki, 40.0)
     with pytest.raises(JaximpError, match="threshold must be a positive force"):
         param.ContactSwitch(threshold=0.0)
     with pytest.raises(JaximpError, match="inner parameterisation gives constant gains"):

@@ -106,6 +106,10 @@ def test_gains_forms_and_batching():
     assert g.batch_shape == () and g.F_d.shape == (6,)
     batched = jaximp.Gains(K=np.full((4, 6), 50.0), B=[5] * 6)
     assert batched.batch_shape == (4,) and batched.B.shape == (4, 6) and batched.F_d.shape == (4, 6)
+    assert batched.force_kp is None and batched.force_ki is None
+    force = jaximp.Gains(K=np.full((4, 6), 50.0), B=[5] * 6, force_kp=0.8, force_ki=np.arange(24.0).reshape(4, 6))
+    np.testing.assert_array_equal(force.force_kp, np.full((4, 6), 0.8))
+    assert force.force_ki.shape == (4, 6) and force.batch_shape == (4,)
 
 
 @pytest.mark.parametrize(
@@ -119,6 +123,9 @@ def test_gains_forms_and_batching():
         (dict(K=np.triu(np.ones((6, 6))) + np.eye(6), B=[10] * 6), "K must be symmetric"),
         (dict(K=[100] * 6, B=[10] * 6, F_d=[1, 2, 3]), "F_d must be a finite \\(6,\\) wrench"),
         (dict(K=np.ones((3, 6)), B=np.ones((4, 6))), "incompatible batch shapes"),
+        (dict(K=[100] * 6, B=[10] * 6, force_kp=-0.5), "force_kp must be finite and non-negative \\(N per N\\); got -0.5"),
+        (dict(K=[100] * 6, B=[10] * 6, force_ki=[1.0, 2.0]), "force_ki must be a number or one value per task axis"),
+        (dict(K=np.ones((3, 6)), B=[10] * 6, force_ki=np.ones((4, 6))), "K, B, F_d, force_ki have incompatible batch shapes"),
     ],
 )
 def test_gains_bad_input(kwargs, message):

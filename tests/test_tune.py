@@ -72,6 +72,24 @@ def test_gradient_matches_finite_differences(planar, x64, case):
     fd_check(loss, jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5]))
 
 
+def test_gradient_with_respect_to_force_gains_matches_finite_differences(planar, x64):
+    """The hybrid law's force gains given in Gains are differentiable inputs (the wall of the
+    test above, pressing with 2 N)."""
+    ref = planar_reference(planar, 0.1)
+    x0 = ref.position[0]
+    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
+    wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
+    F_d = jnp.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0])
+    K, B = jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5])
+
+    def loss(kp, ki):
+        gains = jaximp.Gains(K=K, B=B, F_d=F_d, force_kp=kp, force_ki=ki)
+        r = jaximp.simulate(planar, ref, gains, q0=Q0, law="hybrid", scene=wall, actuator=jaximp.Actuator(saturation="smooth"))
+        return metrics.contact_force_rms_error(r, F_d) + metrics.rms_position_error(r)
+
+    fd_check(loss, jnp.full(6, 0.5), jnp.full(6, 20.0))
+
+
 def test_gradient_through_kept_servos_matches_finite_differences(x64):
     """The admittance law driving an arm's own position servos (differential IK, servo model)."""
     arm = jaximp.load_arm(Path(__file__).parent / "data" / "ur_like.xml", ee_body="wrist_3_link", actuators="keep")
@@ -131,6 +149,17 @@ def test_parameterisations_respect_bounds_and_round_trip():
 
     with pytest.raises(JaximpError, match="K_bounds must be \\(low, high\\)"):
         param.Diagonal(K_bounds=(10.0, 1.0))
+
+    f = param.ForceGains(axes=(False, True, True, False, False, False), kp_bounds=(0.1, 5.0), ki_bounds=(1.0, 100.0))
+    start = jaximp.Gains(K=g.K, B=g.B, force_kp=[9.0, 0.3, 2.0, 9.0, 9.0, 9.0], force_ki=[0.0, 50.0, 5.0, 0.0, 0.0, 0.0])
+    back = f.gains(f.init(start), start.F_d)
+    np.testing.assert_allclose(back.force_kp, [0.0, 0.3, 2.0, 0.0, 0.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(back.force_ki, [0.0, 50.0, 5.0, 0.0, 0.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(back.K, g.K, rtol=1e-6)
+    wild = f.gains(jax.tree_util.tree_map(lambda a: a + 100.0, f.init(start)), start.F_d)
+    assert float(jnp.max(wild.force_kp)) <= 5.0 and float(jnp.max(wild.force_ki)) <= 100.0
+    with pytest.raises(JaximpError, match="at least one force axis"):
+        param.ForceGains(axes=(False,) * 6)
 
 
 def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
@@ -266,6 +295,26 @@ def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
     assert history.min() < history[0]
 
 
+def test_tune_tunes_the_force_gains_with_param_force_gains(planar):
+    """The hybrid law against a wall pressing with 2 N: K, B and the force axis's gains tuned
+    together, by gradient descent and by CMA-ES; both lower the loss and keep their bounds."""
+    ref = planar_reference(planar, 0.1)
+    x0 = ref.position[0]
+    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
+    wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
+    gains0 = jaximp.Gains(K=[300.0, 200, 250, 10, 20, 15], B=[20.0, 15, 25, 1, 2, 1.5], F_d=[0.0, 0.0, -2.0, 0.0, 0.0, 0.0],
+                          force_kp=0.05, force_ki=1.0)
+    sc = Scenario(planar, ref, gains0, q0=Q0, wall=wall)
+    force = param.ForceGains(kp_bounds=(0.01, 5.0), ki_bounds=(0.5, 500.0))
+    objective = Objective(position=1.0, contact_force=1.0)
+    for method, kw in (("gradient", dict(steps=8, starts=1)), ("cmaes", dict(steps=3, population=8, scale_grid=False))):
+        result = tune(sc, gains0, method=method, law="hybrid", param=force, objective=objective, **kw)
+        assert result.loss_history[-1] < result.loss_history[0], (method, result.loss_history)
+        kp, ki = np.asarray(result.gains.force_kp), np.asarray(result.gains.force_ki)
+        assert 0.01 <= kp[2] <= 5.0 and 0.5 <= ki[2] <= 500.0 and kp[0] == ki[0] == 0.0
+        assert (kp[2], ki[2]) != (0.05, 1.0)
+
+
 def test_tune_bad_input(planar):
     ref = planar_reference(planar)
     sc = Scenario(planar, ref, jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
@@ -282,6 +331,8 @@ def test_tune_bad_input(planar):
         tune(sc, sc.gains, save_every=0)
     with pytest.raises(JaximpError, match="save_to must be a .npz path"):
         tune(sc, sc.gains, save_to="state.json")
+    with pytest.raises(JaximpError, match="gains0 gives force_ki, which it would not tune"):
+        tune(sc, jaximp.Gains(K=sc.gains.K, B=sc.gains.B, force_ki=5.0))
     with pytest.raises(JaximpError, match="must share one arm"):
         tune([sc, Scenario(jaximp.load_arm("planar2"), ref, sc.gains, q0=Q0)], sc.gains)
     walled = Scenario(planar, ref, sc.gains, q0=Q0, wall=jaximp.Wall(point=(2.0, 0, 0)))
