@@ -43,8 +43,8 @@ def _info(args) -> int:
 
 def read_gains(path):
     """Gains from a JSON file with keys ``K``, ``B`` and optionally ``F_d``, ``force_kp``,
-    ``force_ki`` (lists)."""
-    from jaximp.control import FORCE_GAINS, Gains
+    ``force_ki``, ``M_d`` (lists)."""
+    from jaximp.control import GAIN_FIELDS, Gains
 
     path = Path(path)
     if not path.is_file():
@@ -53,7 +53,7 @@ def read_gains(path):
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise JaximpError(f"gains file {path} is not valid JSON: {exc}") from exc
-    optional = ("F_d",) + FORCE_GAINS
+    optional = GAIN_FIELDS[2:]
     if not isinstance(data, dict) or not {"K", "B"} <= set(data) or set(data) - {"K", "B", *optional}:
         keys = sorted(data) if isinstance(data, dict) else type(data).__name__
         raise JaximpError(f"gains file {path} must hold keys K, B and optionally {', '.join(optional)}; got {keys}")
@@ -61,7 +61,7 @@ def read_gains(path):
 
 
 def write_gains(path, gains) -> None:
-    """Write ``gains`` as JSON (keys ``K``, ``B``, ``F_d`` and the force gains if set, as lists),
+    """Write ``gains`` as JSON (keys ``K``, ``B``, ``F_d`` and the laws' other gains if set, as lists),
     the format ``--gains`` reads."""
     import numpy as np
 
@@ -401,7 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_info)
 
     sim = sub.add_parser("simulate", help="run the closed loop and write results and figures")
-    _run_options(sim, "JSON file with K, B (and optionally F_d, force_kp, force_ki) as lists")
+    _run_options(sim, "JSON file with K, B (and optionally F_d, force_kp, force_ki, M_d) as lists")
     sim.add_argument("--f-ext", choices=["none", "step", "ramp", "pulse"], default="none", help="external wrench profile")
     sim.add_argument("--f-ext-wrench", type=_floats6, default=[0, 0, -10, 0, 0, 0], help="its wrench, 6 numbers (N, N m)")
     sim.add_argument("--f-ext-t0", type=float, default=2.0, help="profile start time (s)")

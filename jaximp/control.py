@@ -49,7 +49,9 @@ from jaximp.observation import Needs
 
 LAWS = ("jt", "full", "hybrid", "admittance")
 FORCE_GAINS = ("force_kp", "force_ki")
-GAIN_FIELDS = ("K", "B", "F_d") + FORCE_GAINS
+# The laws' gains besides K, B and F_d: per task axis, optional (None: LawConfig's).
+LAW_GAINS = FORCE_GAINS + ("M_d",)
+GAIN_FIELDS = ("K", "B", "F_d") + LAW_GAINS
 COMPENSATIONS = ("bias", "gravity")
 FRAMES = ("base", "tool")
 
@@ -67,10 +69,12 @@ class Gains:
       B: damping, same shapes (N s/m, N m s/rad).
       F_d: desired contact wrench ``(6,)`` (N, N m), default zero; ``(B, 6)`` when batched.
       force_kp, force_ki: the hybrid law's force gains per task axis of its force frame,
-        proportional (N per N) and integral (1/s): a number or ``(6,)``, ``(B, 6)`` when batched;
-        default None, :class:`LawConfig`'s ``force_kp`` and ``force_ki`` on every axis. Given
-        here, they are inputs of the compiled program: swept, tuned and differentiated like K
-        and B (only the force axes read them).
+        proportional (N per N) and integral (1/s), non-negative (only the force axes read them).
+      M_d: the admittance law's virtual inertia per task axis, positive (kg, kg m^2).
+      Each of these three is a number or ``(6,)``, ``(B, 6)`` when batched; default None,
+      :class:`LawConfig`'s ``force_kp``, ``force_ki`` and ``admittance_mass``. Given here, they
+      are inputs of the compiled program: swept, tuned (:class:`jaximp.param.ForceGains`,
+      :class:`jaximp.param.VirtualMass`) and differentiated like K and B.
 
     Example:
       >>> g = Gains(K=[100, 100, 100, 10, 10, 10], B=[10, 10, 10, 1, 1, 1])
@@ -87,20 +91,21 @@ class Gains:
     F_d: jax.Array | None = None
     force_kp: jax.Array | None = None
     force_ki: jax.Array | None = None
+    M_d: jax.Array | None = None
 
     def __post_init__(self):
-        if not all(pytree.is_concrete(getattr(self, name)) for name in ("K", "B") + FORCE_GAINS
+        if not all(pytree.is_concrete(getattr(self, name)) for name in ("K", "B") + LAW_GAINS
                    if getattr(self, name) is not None):
             # Built from traced values (e.g. a tuning parameterisation, or a user's jax.grad):
             # not checked; numbers given beside them become arrays of the traced one's type.
-            dtype = next(v for v in (getattr(self, n) for n in ("K", "B") + FORCE_GAINS)
+            dtype = next(v for v in (getattr(self, n) for n in ("K", "B") + LAW_GAINS)
                          if v is not None and not pytree.is_concrete(v)).dtype
             for name in GAIN_FIELDS:
                 value = getattr(self, name)
                 if value is None:
                     continue
                 value = value if isinstance(value, jax.Array) else jnp.asarray(value, dtype)
-                if name in FORCE_GAINS and value.ndim == 0:
+                if name in LAW_GAINS and value.ndim == 0:
                     value = jnp.broadcast_to(value, _batch(self.K) + (6,))
                 object.__setattr__(self, name, value)
             if self.F_d is None:
@@ -111,17 +116,17 @@ class Gains:
         F_d = np.zeros(6) if self.F_d is None else np.asarray(self.F_d, dtype=float)
         if F_d.shape[-1:] != (6,) or F_d.ndim > 2 or not np.all(np.isfinite(F_d)):
             raise JaximpError(f"F_d must be a finite (6,) wrench [Fx, Fy, Fz, Mx, My, Mz] (or (B, 6)), got shape {F_d.shape}")
-        force = {name: _force_gain_array(getattr(self, name), name) for name in FORCE_GAINS if getattr(self, name) is not None}
+        law = {name: _axis_gain_array(getattr(self, name), name) for name in LAW_GAINS if getattr(self, name) is not None}
         # One batch shape for all, so every leaf can be vmapped along axis 0.
-        shapes = [_batch(K), _batch(B), F_d.shape[:-1]] + [a.shape[:-1] for a in force.values()]
+        shapes = [_batch(K), _batch(B), F_d.shape[:-1]] + [a.shape[:-1] for a in law.values()]
         try:
             batch = np.broadcast_shapes(*shapes)
         except ValueError:
-            raise JaximpError(f"K, B, F_d{''.join(', ' + n for n in force)} have incompatible batch shapes {shapes}") from None
+            raise JaximpError(f"K, B, F_d{''.join(', ' + n for n in law)} have incompatible batch shapes {shapes}") from None
         object.__setattr__(self, "K", np.broadcast_to(K, batch + K.shape[len(_batch(K)) :]).copy())
         object.__setattr__(self, "B", np.broadcast_to(B, batch + B.shape[len(_batch(B)) :]).copy())
         object.__setattr__(self, "F_d", np.broadcast_to(F_d, batch + (6,)).copy())
-        for name, a in force.items():
+        for name, a in law.items():
             object.__setattr__(self, name, np.broadcast_to(a, batch + (6,)).copy())
 
     @property
@@ -147,11 +152,14 @@ def as_matrix(g):
     return g if _is_matrix(g) else g[..., :, None] * jnp.eye(6, dtype=g.dtype)
 
 
-def _force_gain_array(value, name: str) -> np.ndarray:
+def _axis_gain_array(value, name: str) -> np.ndarray:
+    """One of :data:`LAW_GAINS` as ``(6,)`` or ``(B, 6)``, checked."""
     a = np.asarray(value, dtype=float)
-    unit = "N per N" if name == "force_kp" else "1/s"
+    unit = {"force_kp": "N per N", "force_ki": "1/s", "M_d": "kg and kg m^2"}[name]
     if not (a.ndim == 0 or (a.shape[-1:] == (6,) and a.ndim <= 2)):
         raise JaximpError(f"{name} must be a number or one value per task axis, (6,) or (B, 6) ({unit}); got shape {a.shape}")
+    if name == "M_d" and not np.all(np.isfinite(a) & (a > 0)):
+        raise JaximpError(f"{name} must be finite and positive ({unit}); got {a.tolist()}")
     if not np.all(np.isfinite(a) & (a >= 0)):
         raise JaximpError(f"{name} must be finite and non-negative ({unit}); got {a.tolist()}")
     return np.broadcast_to(a, a.shape if a.ndim else (6,))
@@ -212,7 +220,8 @@ class LawConfig:
       force_integral_limit: bound on the force-error integral's contribution (N, N m): the
         anti-windup clamp.
       admittance_mass: for ``law="admittance"``, the virtual inertia ``M_d`` of the compliant
-        reference: translational (kg) and rotational (kg m^2).
+        reference: translational (kg) and rotational (kg m^2), for gains that do not give their
+        own (:class:`Gains` ``M_d``).
       inner_stiffness, inner_damping: the admittance law's inner position loop, per unit of task
         inertia (1/s^2 and 1/s; the defaults give a critically damped 8 Hz loop).
       ik_gain: the admittance law's differential-IK gain on an arm driven by its own position
@@ -348,7 +357,7 @@ def initial_state(config: LawConfig, q0):
 def _admittance_acceleration(config: LawConfig, gains: Gains, state, force):
     """``ddx (6,)`` of the compliant offset ``state = (dx, ddx_dot, ...)`` under the measured wrench."""
     dx, dv = state[:6], state[6:12]
-    m = jnp.repeat(jnp.asarray(config.admittance_mass, state.dtype), 3)
+    m = jnp.repeat(jnp.asarray(config.admittance_mass, state.dtype), 3) if gains.M_d is None else gains.M_d
     return (force + gains.F_d - _times(gains.K, dx) - _times(gains.B, dv)) / m
 
 

@@ -179,14 +179,52 @@ class ContactSwitch:
                             threshold=self.threshold, width=self.width)
 
 
+def _law_gain_start(gains: Gains, name: str) -> np.ndarray:
+    """``gains``' own ``name`` (one of :data:`jaximp.control.LAW_GAINS`), else :class:`LawConfig`'s, ``(6,)``."""
+    if getattr(gains, name) is not None:
+        return np.asarray(getattr(gains, name), float)
+    defaults = LawConfig()
+    return np.repeat(defaults.admittance_mass, 3) if name == "M_d" else np.full(6, getattr(defaults, name))
+
+
+class _WithLawGains:
+    """K and B in ``inner`` (a parameterisation of constant gains) and some of the laws' other
+    gains (:data:`jaximp.control.LAW_GAINS`), each a bounded log per axis as in
+    :class:`Diagonal`, on the axes ``_spec`` names (0 on the others); they start from the gains'
+    own, else from :class:`LawConfig`'s. ``_spec() -> {name: (axes, lo (6,), hi (6,))}``."""
+
+    def _check_inner(self):
+        if not isinstance(self.inner, (Diagonal, DampingRatio, Cholesky)):
+            raise JaximpError(f"{type(self).__name__}'s inner parameterisation must give constant gains: Diagonal, "
+                              "DampingRatio or Cholesky")
+
+    @property
+    def law_gains(self) -> tuple:
+        """The names of the laws' gains it tunes besides K and B."""
+        return tuple(self._spec())
+
+    def init(self, gains: Gains) -> dict:
+        params = {"inner": self.inner.init(gains)}
+        for name, (axes, lo, hi) in self._spec().items():
+            params[name] = _to_bounded(_law_gain_start(gains, name)[axes], (lo[axes], hi[axes]))
+        return params
+
+    def gains(self, params: dict, F_d) -> Gains:
+        law = {}
+        for name, (axes, lo, hi) in self._spec().items():
+            value = _from_bounded(params[name], (lo[axes], hi[axes]))
+            law[name] = jnp.zeros(6, value.dtype).at[axes].set(value)
+        return dataclasses.replace(self.inner.gains(params["inner"], F_d), **law)
+
+
 @dataclasses.dataclass(frozen=True)
-class ForceGains:
+class ForceGains(_WithLawGains):
     """The hybrid law's force gains tuned with the impedance gains: K and B in the
     parameterisation ``inner`` (default :class:`Diagonal`) and, on each force-controlled axis
     (``axes``, the law's ``LawConfig.force_axes``), ``force_kp`` in ``kp_bounds`` (N per N) and
-    ``force_ki`` in ``ki_bounds`` (1/s), bounded logs as in :class:`Diagonal`: 14 parameters with
-    one force axis. They start from ``gains0``'s force gains, else from :class:`LawConfig`'s
-    defaults; the other axes' force gains are 0 (the law does not read them).
+    ``force_ki`` in ``ki_bounds`` (1/s): 14 parameters with one force axis. They start from
+    ``gains0``'s force gains, else from :class:`LawConfig`'s; the other axes' force gains are 0
+    (the law does not read them).
 
     Example:
       >>> force = ForceGains(kp_bounds=(0.01, 10.0), ki_bounds=(0.1, 1000.0))
@@ -201,8 +239,7 @@ class ForceGains:
     ki_bounds: tuple = (0.1, 1000.0)
 
     def __post_init__(self):
-        if not isinstance(self.inner, (Diagonal, DampingRatio, Cholesky)):
-            raise JaximpError("ForceGains's inner parameterisation must give constant gains: Diagonal, DampingRatio or Cholesky")
+        self._check_inner()
         axes = tuple(self.axes)
         if len(axes) != 6 or not all(isinstance(a, (bool, np.bool_)) for a in axes) or not any(axes):
             raise JaximpError(f"ForceGains axes must be 6 booleans with at least one force axis, got {self.axes!r}")
@@ -210,20 +247,37 @@ class ForceGains:
         object.__setattr__(self, "kp_bounds", _check_bounds(self.kp_bounds, "kp_bounds"))
         object.__setattr__(self, "ki_bounds", _check_bounds(self.ki_bounds, "ki_bounds"))
 
-    def init(self, gains: Gains) -> dict:
+    def _spec(self) -> dict:
         axes = np.flatnonzero(self.axes)
-        defaults = LawConfig()
-        start = {name: np.full(6, getattr(defaults, name)) if getattr(gains, name) is None else np.asarray(getattr(gains, name), float)
-                 for name in FORCE_GAINS}
-        return {"inner": self.inner.init(gains), "force_kp": _to_bounded(start["force_kp"][axes], self.kp_bounds),
-                "force_ki": _to_bounded(start["force_ki"][axes], self.ki_bounds)}
+        return {name: (axes, np.full(6, lo), np.full(6, hi)) for name, (lo, hi) in zip(FORCE_GAINS, (self.kp_bounds, self.ki_bounds))}
 
-    def gains(self, params: dict, F_d) -> Gains:
-        axes = np.flatnonzero(self.axes)
-        on_axes = lambda v: jnp.zeros(6, v.dtype).at[axes].set(v)  # noqa: E731
-        return dataclasses.replace(self.inner.gains(params["inner"], F_d),
-                                   force_kp=on_axes(_from_bounded(params["force_kp"], self.kp_bounds)),
-                                   force_ki=on_axes(_from_bounded(params["force_ki"], self.ki_bounds)))
+
+@dataclasses.dataclass(frozen=True)
+class VirtualMass(_WithLawGains):
+    """The admittance law's virtual inertia ``M_d`` tuned with its K and B (``inner``, default
+    :class:`Diagonal`): per axis, in ``mass_bounds`` (kg) on the translational axes and
+    ``inertia_bounds`` (kg m^2) on the rotational ones, 18 parameters with :class:`Diagonal`.
+    It starts from ``gains0``'s ``M_d``, else from ``LawConfig().admittance_mass``.
+
+    Example:
+      >>> mass = VirtualMass(mass_bounds=(0.1, 100.0), inertia_bounds=(0.01, 10.0))
+      >>> g = mass.gains(mass.init(Gains(K=[100] * 6, B=[10] * 6)), F_d=np.zeros(6))
+      >>> [round(float(m), 3) for m in g.M_d]
+      [10.0, 10.0, 10.0, 1.0, 1.0, 1.0]
+    """
+
+    inner: object = Diagonal()
+    mass_bounds: tuple = (0.1, 100.0)
+    inertia_bounds: tuple = (0.01, 10.0)
+
+    def __post_init__(self):
+        self._check_inner()
+        object.__setattr__(self, "mass_bounds", _check_bounds(self.mass_bounds, "mass_bounds"))
+        object.__setattr__(self, "inertia_bounds", _check_bounds(self.inertia_bounds, "inertia_bounds"))
+
+    def _spec(self) -> dict:
+        (m_lo, m_hi), (i_lo, i_hi) = self.mass_bounds, self.inertia_bounds
+        return {"M_d": (np.arange(6), np.array([m_lo] * 3 + [i_lo] * 3), np.array([m_hi] * 3 + [i_hi] * 3))}
 
 
 @dataclasses.dataclass(frozen=True)

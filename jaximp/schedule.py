@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import pytree
-from jaximp.control import FORCE_GAINS, GAIN_FIELDS, Gains
+from jaximp.control import GAIN_FIELDS, LAW_GAINS, Gains
 from jaximp.errors import JaximpError
 
 
@@ -119,7 +119,7 @@ def smooth_basis(periods: int, knots: int) -> np.ndarray:
 class ContactGains:
     """Gains scheduled on the contact state: ``free`` while the measured contact force is small,
     ``contact`` once it passes ``threshold``, blended smoothly in between:
-    ``g = (1 - s) free + s contact`` (K, B, F_d and force gains alike), ``s`` rising from 0 at
+    ``g = (1 - s) free + s contact`` (K, B, F_d and the laws' other gains alike), ``s`` rising from 0 at
     ``|f| = threshold - width`` to 1 at ``threshold + width`` along a smoothstep (C1), ``|f|`` the
     magnitude of the measured external force (the wrench's first three entries, measured one
     period late, as the hybrid law reads it). Away from contact the gains are exactly ``free``.
@@ -153,7 +153,7 @@ class ContactGains:
         if np.shape(self.free.K) != np.shape(self.contact.K) or np.shape(self.free.B) != np.shape(self.contact.B):
             raise JaximpError("ContactGains free and contact gains must have the same form: both diagonal (6,) or "
                               f"both full (6, 6), got K {np.shape(self.free.K)} and {np.shape(self.contact.K)}")
-        for name in FORCE_GAINS:
+        for name in LAW_GAINS:
             if (getattr(self.free, name) is None) != (getattr(self.contact, name) is None):
                 raise JaximpError(f"ContactGains: give {name} for both free and contact gains, or for neither")
         check_band(self.threshold, self.width, "ContactGains")

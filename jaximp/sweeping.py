@@ -23,7 +23,7 @@ from jaximp import devices as _devices
 from jaximp import metrics as _metrics
 from jaximp import rollout
 from jaximp.arm import Arm, payload_template
-from jaximp.control import FORCE_GAINS, GAIN_FIELDS, Gains
+from jaximp.control import GAIN_FIELDS, Gains
 from jaximp.errors import JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.engines import make_engine, with_model_params
@@ -87,15 +87,15 @@ class SweepResult:
         return int(np.argmin(values))
 
     def columns(self) -> dict:
-        """The table as ``{column: (B,) array}``: diagonal K and B, F_d, the force gains if set, metrics,
-        divergence."""
+        """The table as ``{column: (B,) array}``: diagonal K and B, F_d and the laws' other gains
+        if set (per axis), metrics, divergence."""
         K, B = (np.asarray(m) for m in self.gains.matrices())
         cols = {}
         for i in range(6):
             cols[f"K{i}"] = K[:, i, i]
         for i in range(6):
             cols[f"B{i}"] = B[:, i, i]
-        for name in ("F_d",) + FORCE_GAINS:
+        for name in GAIN_FIELDS[2:]:
             if getattr(self.gains, name) is not None:
                 for i in range(6):
                     cols[f"{name}{i}"] = np.asarray(getattr(self.gains, name))[:, i]

@@ -31,11 +31,11 @@ from jaximp import compile as _compile
 from jaximp import devices as _devices
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
-from jaximp.control import FORCE_GAINS, Gains
+from jaximp.control import LAW_GAINS, Gains
 from jaximp.errors import JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.objectives import Objective
-from jaximp.param import Diagonal, ForceGains
+from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
 from jaximp.schedule import ContactGains, GainSchedule
@@ -796,11 +796,11 @@ def tune(
         raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
     if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
-    held = [name for name in FORCE_GAINS if getattr(gains0, name) is not None]
-    if held and not isinstance(param, ForceGains):
-        raise JaximpError(f"tune searches K and B (param=); gains0 gives {' and '.join(held)}, which it would not tune: "
-                          "tune them too with param=jaximp.param.ForceGains(...), or hold them with "
-                          "law_config=LawConfig(force_kp=..., force_ki=...)")
+    held = [name for name in LAW_GAINS if getattr(gains0, name) is not None and name not in getattr(param, "law_gains", ())]
+    if held:
+        raise JaximpError(f"gains0 gives {' and '.join(held)}, which param= would not tune (it keeps the LawConfig's): tune "
+                          "them too with param=jaximp.param.ForceGains(...) (force_kp, force_ki) or VirtualMass(...) (M_d), "
+                          "or give their values in law_config=LawConfig(force_kp=..., force_ki=..., admittance_mass=...)")
     if not (time_budget is None or (isinstance(time_budget, (int, float)) and not isinstance(time_budget, bool)
                                     and 0 < time_budget < np.inf)):
         raise JaximpError(f"time_budget must be a positive number of seconds, got {time_budget!r}")

@@ -126,6 +126,7 @@ def test_gains_forms_and_batching():
         (dict(K=[100] * 6, B=[10] * 6, force_kp=-0.5), "force_kp must be finite and non-negative \\(N per N\\); got -0.5"),
         (dict(K=[100] * 6, B=[10] * 6, force_ki=[1.0, 2.0]), "force_ki must be a number or one value per task axis"),
         (dict(K=np.ones((3, 6)), B=[10] * 6, force_ki=np.ones((4, 6))), "K, B, F_d, force_ki have incompatible batch shapes"),
+        (dict(K=[100] * 6, B=[10] * 6, M_d=[1.0] * 5 + [0.0]), "M_d must be finite and positive \\(kg and kg m\\^2\\)"),
     ],
 )
 def test_gains_bad_input(kwargs, message):

@@ -90,6 +90,27 @@ def test_gradient_with_respect_to_force_gains_matches_finite_differences(planar,
     fd_check(loss, jnp.full(6, 0.5), jnp.full(6, 20.0))
 
 
+def test_gradient_with_respect_to_the_virtual_mass_matches_finite_differences(planar, x64):
+    """The admittance law's M_d given in Gains is a differentiable input, and runs as the same
+    inertia given in LawConfig does."""
+    ref = planar_reference(planar, 0.1)
+    f_ext = np.tile([5.0, 0.0, 3.0, 0.0, 0.0, 0.0], (len(ref), 1))
+    K, B = jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5])
+
+    def run(M_d, config=None):
+        return jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=B, M_d=M_d), q0=Q0, law="admittance", f_ext=f_ext,
+                               law_config=config)
+
+    config = jaximp.LawConfig(law="admittance", admittance_mass=(2.0, 0.5))
+    np.testing.assert_allclose(run(jnp.array([2.0] * 3 + [0.5] * 3)).q, run(None, config).q, atol=1e-12)
+
+    def loss(m_trans, m_rot):
+        r = run(jnp.concatenate([m_trans[:3], m_rot[3:]]))
+        return metrics.rms_position_error(r) + 1e-3 * metrics.rms_torque(r)
+
+    fd_check(loss, jnp.full(6, 2.0), jnp.full(6, 0.5))
+
+
 def test_gradient_through_kept_servos_matches_finite_differences(x64):
     """The admittance law driving an arm's own position servos (differential IK, servo model)."""
     arm = jaximp.load_arm(Path(__file__).parent / "data" / "ur_like.xml", ee_body="wrist_3_link", actuators="keep")
@@ -160,6 +181,13 @@ def test_parameterisations_respect_bounds_and_round_trip():
     assert float(jnp.max(wild.force_kp)) <= 5.0 and float(jnp.max(wild.force_ki)) <= 100.0
     with pytest.raises(JaximpError, match="at least one force axis"):
         param.ForceGains(axes=(False,) * 6)
+    v = param.VirtualMass(mass_bounds=(0.5, 50.0), inertia_bounds=(0.05, 5.0))
+    masses = [1.0, 2.0, 3.0, 0.1, 0.2, 0.3]
+    np.testing.assert_allclose(v.gains(v.init(jaximp.Gains(K=g.K, B=g.B, M_d=masses)), g.F_d).M_d, masses, rtol=1e-6)
+    wild = v.gains(jax.tree_util.tree_map(lambda a: a - 100.0, v.init(g)), g.F_d).M_d
+    np.testing.assert_allclose(wild, [0.5] * 3 + [0.05] * 3, rtol=1e-6)
+    with pytest.raises(JaximpError, match="inner parameterisation must give constant gains"):
+        param.VirtualMass(inner=param.ContactSwitch())
 
 
 def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
@@ -295,9 +323,10 @@ def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
     assert history.min() < history[0]
 
 
-def test_tune_tunes_the_force_gains_with_param_force_gains(planar):
+def test_tune_tunes_the_laws_other_gains_with_their_parameterisations(planar):
     """The hybrid law against a wall pressing with 2 N: K, B and the force axis's gains tuned
-    together, by gradient descent and by CMA-ES; both lower the loss and keep their bounds."""
+    together, by gradient descent and by CMA-ES; both lower the loss and keep their bounds. The
+    admittance law's virtual inertia likewise, by gradient descent."""
     ref = planar_reference(planar, 0.1)
     x0 = ref.position[0]
     direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
@@ -313,6 +342,10 @@ def test_tune_tunes_the_force_gains_with_param_force_gains(planar):
         kp, ki = np.asarray(result.gains.force_kp), np.asarray(result.gains.force_ki)
         assert 0.01 <= kp[2] <= 5.0 and 0.5 <= ki[2] <= 500.0 and kp[0] == ki[0] == 0.0
         assert (kp[2], ki[2]) != (0.05, 1.0)
+    admittance = jaximp.Gains(K=gains0.K, B=gains0.B, F_d=gains0.F_d, M_d=[5.0] * 3 + [0.5] * 3)
+    result = tune(sc, admittance, method="gradient", steps=8, starts=1, law="admittance", param=param.VirtualMass(),
+                  objective=objective)
+    assert result.loss_history[-1] < result.loss_history[0] and not np.allclose(result.gains.M_d, admittance.M_d)
 
 
 def test_tune_bad_input(planar):
@@ -331,8 +364,10 @@ def test_tune_bad_input(planar):
         tune(sc, sc.gains, save_every=0)
     with pytest.raises(JaximpError, match="save_to must be a .npz path"):
         tune(sc, sc.gains, save_to="state.json")
-    with pytest.raises(JaximpError, match="gains0 gives force_ki, which it would not tune"):
+    with pytest.raises(JaximpError, match="gains0 gives force_ki, which param= would not tune"):
         tune(sc, jaximp.Gains(K=sc.gains.K, B=sc.gains.B, force_ki=5.0))
+    with pytest.raises(JaximpError, match="gains0 gives M_d, which param= would not tune"):
+        tune(sc, jaximp.Gains(K=sc.gains.K, B=sc.gains.B, M_d=2.0), param=param.ForceGains())
     with pytest.raises(JaximpError, match="must share one arm"):
         tune([sc, Scenario(jaximp.load_arm("planar2"), ref, sc.gains, q0=Q0)], sc.gains)
     walled = Scenario(planar, ref, sc.gains, q0=Q0, wall=jaximp.Wall(point=(2.0, 0, 0)))
