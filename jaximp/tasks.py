@@ -79,15 +79,16 @@ class Task:
 
     def tune(self, **options) -> tuning.TuneResult:
         """:func:`jaximp.tune` on the training scenarios with this task's objective, plant and
-        search space; ``options`` as in :func:`jaximp.tune` (e.g. ``steps``, ``method``)."""
-        return tuning.tune(self.train, self.gains, objective=self.objective, actuator=self.actuator, param=self.param,
-                           **options)
+        search space; ``options`` as in :func:`jaximp.tune` (e.g. ``steps``, ``method``, or
+        ``law`` with another ``param``), overriding the task's."""
+        task = {"objective": self.objective, "actuator": self.actuator, "param": self.param}
+        return tuning.tune(self.train, self.gains, **{**task, **options})
 
     def evaluate(self, gains: Gains, held_out: bool = True, **options) -> np.ndarray:
         """Loss of ``gains`` (unbatched, or ``(G, 6)``) on each held-out scenario (or on the
         training ones): ``(S,)`` or ``(G, S)``, as :func:`jaximp.tuning.evaluate`."""
-        return tuning.evaluate(self.held_out if held_out else self.train, gains, objective=self.objective,
-                               actuator=self.actuator, **options)
+        task = {"objective": self.objective, "actuator": self.actuator}
+        return tuning.evaluate(self.held_out if held_out else self.train, gains, **{**task, **options})
 
 
 def _check(draws: int, held_out: int, duration: float):

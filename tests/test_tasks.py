@@ -31,6 +31,19 @@ def test_draws_are_reproducible_and_held_out_ones_independent():
         np.testing.assert_allclose(p, s.reference.position[0], atol=1e-5)
 
 
+def test_task_options_override_its_own(short_tasks, monkeypatch):
+    """``task.tune(...)`` and ``task.evaluate(...)`` pass their options to tune and evaluate, and
+    those win over the task's own (another law with its parameterisation, another objective)."""
+    task, seen = short_tasks["contact"], {}
+    monkeypatch.setattr(tasks.tuning, "tune", lambda scenarios, gains, **kw: seen.setdefault("tune", kw))
+    monkeypatch.setattr(tasks.tuning, "evaluate", lambda scenarios, gains, **kw: seen.setdefault("evaluate", kw))
+    force, objective = jaximp.param.ForceGains(inner=task.param), jaximp.objectives.Objective(position=1.0)
+    task.tune(law="hybrid", param=force, steps=3)
+    task.evaluate(task.gains, law="hybrid", objective=objective)
+    assert seen["tune"]["param"] is force and seen["tune"]["law"] == "hybrid" and seen["tune"]["objective"] is task.objective
+    assert seen["evaluate"]["objective"] is objective and seen["evaluate"]["actuator"] is task.actuator
+
+
 @pytest.mark.parametrize("name, index", [("contact", 1), ("payload", 1)])
 def test_evaluate_matches_simulate_and_the_objective(short_tasks, name, index):
     """Per-scenario walls and external forces reach evaluate's rows (the second scenario, not
