@@ -236,30 +236,28 @@ def _iterate(M, a0, aref, R, warm, contact, rows: DofFriction):
     """Newton steps from ``warm`` or ``a0``, whichever costs less (as MuJoCo starts), each with a
     line search (:func:`_line_search` with contact rows, else :func:`_best_step`), until the full
     step leaves every row in the zone it was taken for (the optimum: ``c`` equals the step's
-    quadratic model there), at most ``ITERATIONS``. Under ``vmap`` the loop runs until the slowest
-    setting settles (in the default move, from the unconstrained start: 3.5 steps on average, at
-    most 6)."""
+    quadratic model there; that full step is taken, with no search), at most ``ITERATIONS``
+    searched steps. Under ``vmap`` the loop runs until the slowest setting settles (in the
+    default move, from the unconstrained start: 3.5 steps on average, at most 6)."""
+    still = None if contact is None else dataclasses.replace(contact, aref=[0.0] * len(contact.aref))
 
-    def step(a):
+    def direction(a):
         d, e, x, zones = _newton(M, a, a0, aref, R, rows, contact)
-        still = None if contact is None else dataclasses.replace(contact, aref=[0.0] * len(contact.aref))
         dx = _residuals(d, [0.0] * len(aref), rows, still)
-        # A full step that leaves every row in its zone lands on the optimum: take it and stop.
         moved = _zones([total(xk, dk) for xk, dk in zip(x, dx)], R, rows, contact)
         settled = functools.reduce(jnp.logical_and, [m == z for m, z in zip(moved, zones)])
-        search = _best_step(e, d, x, dx, M, R, rows) if contact is None else _line_search(e, d, x, dx, M, R, rows, contact)
-        t = jnp.where(settled, 1.0, search)
-        return [total(ai, mul(t, di)) for ai, di in zip(a, d)], settled
+        return a, d, e, x, dx, settled
 
     def body(carry):
-        k, a, _ = carry
-        a, settled = step(a)
-        return k + 1, a, settled
+        k, a, d, e, x, dx, settled = carry
+        search = _best_step(e, d, x, dx, M, R, rows) if contact is None else _line_search(e, d, x, dx, M, R, rows, contact)
+        t = jnp.where(settled, 1.0, search)  # settled settings (others still searching) take their full step
+        return (k + 1, *direction([total(ai, mul(t, di)) for ai, di in zip(a, d)]))
 
     warmer = _cost(M, warm, a0, aref, R, rows, contact) < _cost(M, a0, a0, aref, R, rows, contact)
     start = [jnp.where(warmer, w, a) for w, a in zip(warm, a0)]
-    _, a, _ = jax.lax.while_loop(lambda c: (c[0] < ITERATIONS) & ~c[2], body, (0, start, jnp.zeros_like(warmer)))
-    return a
+    _, a, d, _, _, _, settled = jax.lax.while_loop(lambda c: (c[0] < ITERATIONS) & ~c[-1], body, (0, *direction(start)))
+    return [total(ai, jnp.where(settled, di, 0.0)) for ai, di in zip(a, d)]
 
 
 def solve(stage, M, a0, dq, weight, rows: DofFriction, warm=None, contact: Contact | None = None):
