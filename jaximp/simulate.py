@@ -15,7 +15,7 @@ from jaximp import compile as _compile
 from jaximp import control, rollout, scene
 from jaximp.arm import Arm
 from jaximp.errors import JaximpError, SimulationWarning
-from jaximp.ik import solve_ik
+from jaximp.ik import reach, solve_ik
 from jaximp.result import ILL_CONDITIONED, Result, ill_conditioned_windows
 from jaximp.schedule import ContactGains, GainSchedule
 from jaximp.trajectory import Reference
@@ -75,6 +75,8 @@ def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
         raise JaximpError(f"dt must be positive, got {dt!r}")
     if abs(dt - ref_dt) > 1e-9 * max(dt, 1e-12):
         raise JaximpError(f"dt={dt} differs from the reference's sample step {ref_dt}; resample the reference at dt")
+    if not _traced(reference.position):
+        _warn_out_of_reach(arm, reference)
     if q0 is None:
         if _traced(reference.position) or _traced(reference.rotation):
             raise JaximpError("the reference is traced (differentiated or vmapped): pass q0= (inverse kinematics runs outside traces)")
@@ -92,6 +94,23 @@ def prepare_inputs(arm: Arm, reference: Reference, q0, dq0, f_ext, dt):
     cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     ref = (cast(reference.time), cast(reference.position), cast(reference.rotation), cast(reference.velocity), cast(reference.acceleration))
     return ref, cast(q0), cast(dq0), cast(f_ext), float(dt)
+
+
+def _warn_out_of_reach(arm: Arm, reference: Reference) -> None:
+    """Warn when the reference's position leaves :func:`jaximp.ik.reach`'s ball, where no joint
+    angles put the end effector: the run goes on (its start is checked by inverse kinematics), but
+    the arm cannot follow there and its error says only that."""
+    center, radius = reach(arm)
+    distance = np.linalg.norm(np.asarray(reference.position)[:, :3] - center, axis=-1)
+    out = np.flatnonzero(distance > radius)
+    if out.size:
+        time = np.asarray(reference.time)
+        warnings.warn(
+            f"the reference leaves {arm.name}'s reach during t = {time[out[0]]:.3f}-{time[out[-1]]:.3f} s: it goes "
+            f"{distance.max():.3g} m from the first joint's anchor, and the arm reaches at most {radius:.3g} m, "
+            "so the arm cannot follow it there; check the reference's poses (metres, in the arm's base frame)",
+            SimulationWarning, stacklevel=4,
+        )
 
 
 def _traced(value) -> bool:

@@ -221,6 +221,14 @@ def test_unreachable_start_pose_is_reported(arm):
         jaximp.simulate(arm, ref, jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT))
 
 
+def test_reference_out_of_reach_is_reported(arm, q_start):
+    """A reference that leaves the workspace after a reachable start runs, with a warning naming
+    when; the arm's own error then only grows."""
+    ref = jaximp.quintic(scenario.START, [3.0, 0, 0.5, 0, 0, 0], 0.2, 1e-3)
+    with pytest.warns(jaximp.SimulationWarning, match=r"leaves puma560's reach during t = 0\.\d+-0\.200 s: it goes 3\.\d+ m"):
+        jaximp.simulate(arm, ref, jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT), q0=q_start)
+
+
 @pytest.mark.skipif(shutil.which("octave") is None, reason="GNU Octave is not installed")
 def test_mat_file_loads_in_octave(arm, q_start, tmp_path):
     r = jaximp.simulate(arm, short_ref(), jaximp.Gains(K=scenario.K_DEFAULT, B=scenario.B_DEFAULT), q0=q_start).numpy()
