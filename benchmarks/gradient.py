@@ -5,11 +5,16 @@ writes with ``simulate`` inside (time to the first result, mostly compilation, a
   python -m benchmarks.gradient [--T 5000] [--B 1 64] [--idiom-T 300] [--precisions f32 f64] [--idioms-only]
 
 Prints tables and writes benchmarks/results/gradient.json. Memory is XLA's own accounting of the
-compiled program (temporary buffers), read with ``compiled.memory_analysis()``.
+compiled program (temporary buffers), read with ``compiled.memory_analysis()``. The idioms run
+twice: in this process, and in a fresh one started with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``
+(XLA reads its flags once, at start), where every ``jax.jit`` compiles as ``jaximp.jit`` does.
 """
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -41,7 +46,11 @@ def main():
     parser.add_argument("--idiom-T", type=int, default=300, help="steps of the run in the idiom rows")
     parser.add_argument("--precisions", nargs="+", default=["f32", "f64"])
     parser.add_argument("--idioms-only", action="store_true", help="only the idiom table (the file's other rows are kept)")
+    parser.add_argument("--idioms-json", action="store_true", help=argparse.SUPPRESS)  # the child process's mode
     args = parser.parse_args()
+    if args.idioms_json:
+        print(json.dumps(idioms(args.idiom_T)))
+        return
     path = Path(__file__).parent / "results" / "gradient.json"
     saved = json.loads(path.read_text()) if args.idioms_only and path.exists() else {}
     results = saved.get("runs", [])
@@ -51,6 +60,13 @@ def main():
             results += [dict(measure(args.T, B, args.engine), precision=precision) for B in args.B]
         jax.config.update("jax_enable_x64", False)
     rows = idioms(args.idiom_T)
+    flagged = idioms_with_process_flags(args.idiom_T)
+    print(f"\n{f'idiom, T = {args.idiom_T}, float32 (s)':<36}{'first call':>15}{'later call':>12}"
+          f"{'XLA_FLAGS: first':>18}{'later':>8}")
+    for row, other in zip(rows, flagged):
+        row.update(flags_first_s=other["first_s"], flags_later_s=other["later_s"])
+        print(f"{row['idiom']:<36}{row['first_s']:>15.1f}{row['later_s']:>12.3f}{row['flags_first_s']:>18.1f}"
+              f"{row['flags_later_s']:>8.3f}", flush=True)
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps({"T": saved.get("T", args.T), "runs": results, "idioms": rows}, indent=2) + "\n")
 
@@ -77,18 +93,23 @@ def idioms(T):
         "jax.jit(jax.vmap(jax.grad(loss)))": lambda: jax.jit(jax.vmap(jax.grad(loss))),
     }
     rows = []
-    print(f"\nidioms, T = {T}, float32: {'first call (s)':>16}{'second call (s)':>17}")
     for name, make in forms.items():
         fn = make()
         x = jax.numpy.stack([s, s]) if "vmap" in name else s
         t = time.perf_counter()
         jax.block_until_ready(fn(x))
         first = time.perf_counter() - t
-        t = time.perf_counter()
-        jax.block_until_ready(fn(x))
-        rows.append({"idiom": name, "first_s": first, "second_s": time.perf_counter() - t})
-        print(f"{name:<36}{first:>16.1f}{rows[-1]['second_s']:>17.3f}", flush=True)
+        rows.append({"idiom": name, "first_s": first, "later_s": timed(fn, x)})
     return rows
+
+
+def idioms_with_process_flags(T):
+    """:func:`idioms` in a fresh process whose ``XLA_FLAGS`` switch the fusion emitters off."""
+    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+    out = subprocess.run([sys.executable, "-m", "benchmarks.gradient", "--idioms-json", "--idiom-T", str(T)],
+                         env=dict(os.environ, XLA_FLAGS=flags), cwd=Path(__file__).parent.parent,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.splitlines()[-1])
 
 
 def setup(T, B, engine_name):

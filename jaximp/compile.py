@@ -11,7 +11,8 @@ inside someone else's trace (``jax.grad``, ``jax.vmap``, ``jax.jit``), becomes a
 cached, but with XLA's default options. The serial-chain engine is staged so that it does not
 need the options (:mod:`jaximp.staging`); MJX does, and :func:`inside` lets ``simulate`` say so.
 Under the options derivatives are left unstaged (:func:`derivatives_staged`), faster for small
-batches.
+batches; so they are under any trace when the user's ``XLA_FLAGS`` switch the emitters off for the
+whole process (:func:`process_options`).
 """
 
 from __future__ import annotations
@@ -38,14 +39,30 @@ def inside() -> bool:
     return getattr(_state, "depth", 0) > 0
 
 
+def process_options() -> bool:
+    """True when this process's ``XLA_FLAGS`` switch the CPU fusion emitters off for every
+    compilation (``--xla_cpu_use_fusion_emitters=false``, set before JAX started): then any
+    ``jax.jit`` compiles as :func:`jit` does. Importing jaximp never sets it."""
+    flags = os.environ.get("XLA_FLAGS", "").replace("=", " ").split()
+    values = [value.lower() for flag, value in zip(flags, flags[1:]) if flag == "--xla_cpu_use_fusion_emitters"]
+    return bool(values) and values[-1] in ("false", "0")  # XLA keeps the last
+
+
+def options_in_effect() -> bool:
+    """Whether what is traced now will compile without the fusion emitters: inside :func:`jit`,
+    or anywhere under :func:`process_options`."""
+    return inside() or process_options()
+
+
 def derivatives_staged() -> bool:
     """Whether :func:`jaximp.staging.staged` stages derivatives now: inside
-    :func:`staged_derivatives`, what that says; otherwise only outside :func:`jit`. Under its
+    :func:`staged_derivatives`, what that says; otherwise only where :func:`options_in_effect`
+    is not. Under its
     compiler options the plain derivative is safe, and for small batches much faster (the PUMA's
     checkpointed gradient at B = 1: 3x a forward run against 12x staged; the staged one wins from
     about 48 settings)."""
     chosen = getattr(_state, "staged", None)
-    return (not inside()) if chosen is None else chosen
+    return (not options_in_effect()) if chosen is None else chosen
 
 
 @contextlib.contextmanager

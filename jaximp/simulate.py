@@ -190,7 +190,8 @@ def simulate(
 
     Under ``jax.grad``/``jax.vmap``/``jax.jit``/``jax.jvp`` of your own, pass ``q0`` (inverse
     kinematics runs outside traces). On the serial-chain fast path every idiom compiles and runs
-    at full speed; on MJX wrap the outer function in :func:`jaximp.jit` (simulate warns otherwise).
+    at full speed; on MJX wrap the outer function in :func:`jaximp.jit`, or set the process's
+    ``XLA_FLAGS`` (:func:`jaximp.compile.process_options`); simulate warns otherwise.
 
     Example:
       >>> from jaximp import scenario
@@ -215,7 +216,7 @@ def simulate(
     if not (config.law.compensate_friction or arm.servo_driven or _traced(first.B) or _traced(q0)):
         _warn_joint_damping(arm, first, np.asarray(q0))
     traced = any(_traced(leaf) for leaf in jax.tree_util.tree_leaves((gains, ref, q0, dq0, f_ext)))
-    if traced and not _compile.inside() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):
+    if traced and not _compile.options_in_effect() and isinstance(make_engine(arm, config.physics_step(dt), config.wall, config.engine), MjxEngine):
         warnings.warn(
             "simulate runs on MJX here (a model the fast path does not cover, or an elliptic friction cone) inside a "
             "jax.jit/grad/vmap of your own, which compiles with XLA's default CPU options: MJX's step can "

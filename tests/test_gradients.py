@@ -3,7 +3,11 @@ each agrees with central finite differences (float64), and the compiled gradient
 the fast path's staging (the chain computed once per pass)."""
 
 import dataclasses
+import json
+import os
 import re
+import subprocess
+import sys
 import warnings
 
 import jax
@@ -89,6 +93,42 @@ def test_compiled_gradient_computes_the_chain_once_per_pass():
     hlo = jax.jit(jax.grad(loss)).lower(K).compile().as_text()
     assert len(re.findall(r" sine\(", hlo)) <= 2 and len(re.findall(r" cosine\(", hlo)) <= 2
     assert len(re.findall(r" conditional\(", hlo)) >= 3 * (arm.mj_model.nbody - 1)
+
+
+_CHILD = """
+import json, re, jax, jax.numpy as jnp, jaximp
+from jaximp import scenario
+arm = scenario.default_arm()
+ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
+q0 = jaximp.solve_ik(arm, scenario.START)
+loss = lambda K: jnp.mean(jnp.sum(jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=scenario.B_DEFAULT), q0=q0).e[:, :3] ** 2, -1))
+K = jnp.asarray(scenario.K_DEFAULT, jnp.float32)
+out = {}
+for name, wrap in (("jax.jit", jax.jit), ("jaximp.jit", jaximp.jit)):
+    hlo = wrap(jax.grad(loss)).lower(K).compile().as_text()
+    out[name] = [len(re.findall(r" conditional\\(", hlo)), wrap(jax.grad(loss))(K).tolist()]
+print(json.dumps(out))
+"""
+
+
+def test_process_flags_give_plain_jit_jaximps_program():
+    """With ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` set before JAX starts (a fresh
+    process: XLA reads its flags once), ``jax.jit(jax.grad(loss))`` compiles the program
+    ``jaximp.jit`` does: the same conditionals (derivatives unstaged) and the same gradient."""
+    env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")
+    out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = json.loads(out.stdout.splitlines()[-1])
+    assert rows["jax.jit"][0] == rows["jaximp.jit"][0] > 0
+    np.testing.assert_allclose(rows["jax.jit"][1], rows["jaximp.jit"][1], rtol=1e-6)
+
+
+@pytest.mark.parametrize("flags, on", [("--xla_cpu_use_fusion_emitters=false", True), ("--foo=1 --xla_cpu_use_fusion_emitters=0", True),
+                                       ("--xla_cpu_use_fusion_emitters=true", False),
+                                       ("--xla_cpu_use_fusion_emitters=false --xla_cpu_use_fusion_emitters=true", False), ("", False)])
+def test_process_flags_are_read_from_the_environment(monkeypatch, flags, on):
+    monkeypatch.setenv("XLA_FLAGS", flags)
+    assert jaximp.compile.process_options() is on and jaximp.compile.derivatives_staged() is not on
 
 
 def test_mjx_inside_a_foreign_trace_warns(planar, x64):
