@@ -12,7 +12,7 @@ import numpy as np
 from jaximp import actuator as act
 from jaximp.engines import ENGINES, MjxEngine, make_engine
 from jaximp import compile as _compile
-from jaximp import control, rollout, scene
+from jaximp import control, rollout, scene, stability
 from jaximp.arm import Arm
 from jaximp.errors import JaximpError, SimulationWarning
 from jaximp.ik import reach, solve_ik
@@ -226,8 +226,27 @@ def simulate(
         )
     result = fn(ref, cast_gains(gains), q0, dq0, f_ext)
     if not _traced(result.cond_J):
-        _warn(result)
+        _warn(result, lambda: _sampled_loop_diagnosis(arm, first, q0, dt, config))
     return result
+
+
+def _sampled_loop_diagnosis(arm: Arm, gains: control.Gains, q0, dt: float, config) -> str:
+    """Why a run diverged, when the linearised sampled loop at ``q0`` says so (see
+    :mod:`jaximp.stability`); else the general advice. Only the laws whose joint-space loop is
+    ``J^T K J``, ``J^T B J`` (the impedance laws) are analysed."""
+    advice = ("lower the gains, shorten the control period (the reference's sample step), or give the physics a "
+              "finer step under it with substeps=")
+    if config.law.law not in ("jt", "full") or _traced(gains.K) or _traced(gains.B) or _traced(q0):
+        return advice
+    loop = stability.sampled_loop(arm, np.asarray(gains.K), np.asarray(gains.B), np.asarray(q0), dt,
+                                  substeps=config.substeps, delay=config.actuator.delay)
+    if loop.stable:
+        return advice
+    return (f"the sampled loop is unstable from the start (jaximp.stability.sampled_loop at q0: one period's map grows "
+            f"{loop.radius:.3g}x, its fastest mode on {loop.joint}); with these gains the control period must stay below "
+            f"{loop.max_dt * 1e3:.3g} ms. Lower B (and K) on the axes that move {loop.joint}, shorten the period, or give "
+            "the joints their motors' rotor inertia (load_arm(..., armature=[...] kg m^2), which model collections "
+            "often leave out); substeps= does not help here, as the law's torque is held over the period")
 
 
 def _warn_joint_damping(arm: Arm, gains: control.Gains, q0: np.ndarray) -> None:
@@ -249,14 +268,14 @@ def _warn_joint_damping(arm: Arm, gains: control.Gains, q0: np.ndarray) -> None:
         )
 
 
-def _warn(result: Result) -> None:
-    """Say so when a finished run diverged or passed near a singularity (the result flags both)."""
+def _warn(result: Result, diagnosis) -> None:
+    """Say so when a finished run diverged (with ``diagnosis()``, text) or passed near a
+    singularity (the result flags both)."""
     if bool(result.diverged):
         step = int(result.diverged_step)
         warnings.warn(
             f"the simulation diverged at step {step} (t = {float(result.time[step]):.4f} s); the state is "
-            "frozen from there on (Result.diverged, Result.diverged_step): lower the gains, shorten the control "
-            "period (the reference's sample step), or give the physics a finer step under it with substeps=",
+            f"frozen from there on (Result.diverged, Result.diverged_step): {diagnosis()}",
             SimulationWarning, stacklevel=3,
         )
     windows = ill_conditioned_windows(result)
