@@ -502,6 +502,18 @@ def _all_cores() -> None:
         pass
 
 
+def _process_flags() -> None:
+    """jaximp's XLA flags for this process (:func:`jaximp.compile.use_process_flags`), unless
+    ``JAXIMP_DEFAULT_XLA`` is set or JAX has already started."""
+    from jaximp import compile as _compile
+
+    if not os.environ.get("JAXIMP_DEFAULT_XLA"):
+        try:
+            _compile.use_process_flags()
+        except JaximpError:
+            pass
+
+
 def _warm_starts(args) -> None:
     """JAX's persistent compilation cache, unless ``--no-cache`` or ``JAXIMP_NO_CACHE`` is set."""
     from jaximp import compile as _compile
@@ -515,6 +527,8 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("simulate", "tune", "sweep"):
+        if argv is None:  # run as a program: this process is jaximp's alone
+            _process_flags()
         _all_cores()
         _warm_starts(args)
     try:

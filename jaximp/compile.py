@@ -26,6 +26,8 @@ from pathlib import Path
 
 import jax
 
+from jaximp.errors import JaximpError
+
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _state = threading.local()
 
@@ -46,6 +48,41 @@ def process_options() -> bool:
     flags = os.environ.get("XLA_FLAGS", "").replace("=", " ").split()
     values = [value.lower() for flag, value in zip(flags, flags[1:]) if flag == "--xla_cpu_use_fusion_emitters"]
     return bool(values) and values[-1] in ("false", "0")  # XLA keeps the last
+
+
+# Loops moving less than this per iteration compile into one kernel (XLA:CPU's small-while-loop
+# hoisting; its default leaves the rollout's scan as ~400 kernels a step, each with a fixed cost).
+SMALL_LOOP_BYTES = 10_000_000
+PROCESS_FLAGS = ("--xla_cpu_use_fusion_emitters=false",
+                 f"--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}")
+
+
+def use_process_flags() -> str:
+    """Add jaximp's XLA flags to this process's ``XLA_FLAGS``: the fusion emitters off (so every
+    ``jax.jit`` compiles as :func:`jit` does, see :func:`process_options`) and the rollout's loop
+    compiled into one kernel, which runs small batches several times faster (the README's
+    "Process flags"). A flag the user already set is left as it is. XLA reads its flags once, so
+    call this right after ``import jaximp``, before any JAX computation; the command line does.
+    They apply to every program of the process, which is why importing jaximp does not set them.
+
+    Returns:
+      the ``XLA_FLAGS`` now set.
+
+    Raises:
+      JaximpError: JAX has already started without them (restart the process or kernel and call
+      this first).
+    """
+    from jax._src import xla_bridge  # the one place that tells whether XLA has read its flags
+
+    current = os.environ.get("XLA_FLAGS", "")
+    names = {flag.split("=")[0] for flag in current.split()}
+    missing = [flag for flag in PROCESS_FLAGS if flag.split("=")[0] not in names]
+    if missing and xla_bridge.backends_are_initialized():
+        raise JaximpError("too late to set jaximp's XLA flags: JAX has already started. Call "
+                          "jaximp.compile.use_process_flags() right after importing jaximp, before any computation "
+                          f"(restart the kernel in a notebook), or start Python with XLA_FLAGS=\"{' '.join(PROCESS_FLAGS)}\"")
+    os.environ["XLA_FLAGS"] = " ".join([current, *missing]).strip()
+    return os.environ["XLA_FLAGS"]
 
 
 def options_in_effect() -> bool:

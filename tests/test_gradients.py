@@ -96,7 +96,9 @@ def test_compiled_gradient_computes_the_chain_once_per_pass():
 
 
 _CHILD = """
-import json, re, jax, jax.numpy as jnp, jaximp
+import json, re, jaximp
+jaximp.compile.use_process_flags()
+import jax, jax.numpy as jnp
 from jaximp import scenario
 arm = scenario.default_arm()
 ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
@@ -106,21 +108,39 @@ K = jnp.asarray(scenario.K_DEFAULT, jnp.float32)
 out = {}
 for name, wrap in (("jax.jit", jax.jit), ("jaximp.jit", jaximp.jit)):
     hlo = wrap(jax.grad(loss)).lower(K).compile().as_text()
-    out[name] = [len(re.findall(r" conditional\\(", hlo)), wrap(jax.grad(loss))(K).tolist()]
+    out[name] = [len(re.findall(r" conditional\\(", hlo)), "xla_cpu_small_call" in hlo, wrap(jax.grad(loss))(K).tolist()]
 print(json.dumps(out))
 """
 
 
 def test_process_flags_give_plain_jit_jaximps_program():
-    """With ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` set before JAX starts (a fresh
-    process: XLA reads its flags once), ``jax.jit(jax.grad(loss))`` compiles the program
-    ``jaximp.jit`` does: the same conditionals (derivatives unstaged) and the same gradient."""
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")
+    """Under jaximp's process flags (``jaximp.compile.use_process_flags`` in a fresh process: XLA
+    reads its flags once), ``jax.jit(jax.grad(loss))`` compiles the program ``jaximp.jit`` does:
+    the same conditionals (derivatives unstaged), the rollout's loop as one kernel (XLA's small
+    call), and the gradient of this process's default compilation."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     rows = json.loads(out.stdout.splitlines()[-1])
-    assert rows["jax.jit"][0] == rows["jaximp.jit"][0] > 0
-    np.testing.assert_allclose(rows["jax.jit"][1], rows["jaximp.jit"][1], rtol=1e-6)
+    assert rows["jax.jit"][:2] == rows["jaximp.jit"][:2] and rows["jax.jit"][0] > 0 and rows["jax.jit"][1]
+    np.testing.assert_allclose(rows["jax.jit"][2], rows["jaximp.jit"][2], rtol=1e-6)
+    arm = scenario.default_arm()
+    ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
+    q0 = jaximp.solve_ik(arm, scenario.START)
+    loss = lambda K: jnp.mean(jnp.sum(jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=scenario.B_DEFAULT), q0=q0).e[:, :3] ** 2, -1))  # noqa: E731
+    here = jaximp.jit(jax.grad(loss))(jnp.asarray(scenario.K_DEFAULT, jnp.float32))
+    np.testing.assert_allclose(rows["jaximp.jit"][2], here, rtol=1e-5, atol=1e-5 * float(jnp.abs(here).max()))  # float32
+
+
+def test_process_flags_keep_the_users_and_refuse_once_jax_has_started(monkeypatch):
+    from jaximp.compile import PROCESS_FLAGS
+
+    monkeypatch.setenv("XLA_FLAGS", " ".join(PROCESS_FLAGS))
+    assert jaximp.compile.use_process_flags() == " ".join(PROCESS_FLAGS)  # already set: nothing to do
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    jnp.zeros(1).block_until_ready()  # JAX has started, whatever ran before
+    with pytest.raises(jaximp.JaximpError, match="too late to set jaximp's XLA flags"):
+        jaximp.compile.use_process_flags()  # this process's JAX has started
 
 
 @pytest.mark.parametrize("flags, on", [("--xla_cpu_use_fusion_emitters=false", True), ("--foo=1 --xla_cpu_use_fusion_emitters=0", True),
