@@ -45,9 +45,13 @@ def process_options() -> bool:
     """True when this process's ``XLA_FLAGS`` switch the CPU fusion emitters off for every
     compilation (``--xla_cpu_use_fusion_emitters=false``, set before JAX started): then any
     ``jax.jit`` compiles as :func:`jit` does. Importing jaximp never sets it."""
-    flags = os.environ.get("XLA_FLAGS", "").replace("=", " ").split()
-    values = [value.lower() for flag, value in zip(flags, flags[1:]) if flag == "--xla_cpu_use_fusion_emitters"]
+    values = [value.lower() for name, value in _xla_flags() if name == "--xla_cpu_use_fusion_emitters"]
     return bool(values) and values[-1] in ("false", "0")  # XLA keeps the last
+
+
+def _xla_flags() -> list[tuple[str, str]]:
+    """This process's ``XLA_FLAGS`` as ``(name, value)`` pairs, in order."""
+    return [tuple(flag.split("=", 1)) if "=" in flag else (flag, "") for flag in os.environ.get("XLA_FLAGS", "").split()]
 
 
 # Loops moving less than this per iteration compile into one kernel (XLA:CPU's small-while-loop
@@ -75,7 +79,7 @@ def use_process_flags() -> str:
     from jax._src import xla_bridge  # the one place that tells whether XLA has read its flags
 
     current = os.environ.get("XLA_FLAGS", "")
-    names = {flag.split("=")[0] for flag in current.split()}
+    names = {name for name, _ in _xla_flags()}
     missing = [flag for flag in PROCESS_FLAGS if flag.split("=")[0] not in names]
     if missing and xla_bridge.backends_are_initialized():
         raise JaximpError("too late to set jaximp's XLA flags: JAX has already started. Call "

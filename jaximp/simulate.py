@@ -233,10 +233,10 @@ def simulate(
 def _sampled_loop_diagnosis(arm: Arm, gains: control.Gains, q0, dt: float, config) -> str:
     """Why a run diverged, when the linearised sampled loop at ``q0`` says so (see
     :mod:`jaximp.stability`); else the general advice. Only the laws whose joint-space loop is
-    ``J^T K J``, ``J^T B J`` (the impedance laws) are analysed."""
+    ``J^T K J``, ``J^T B J`` (the impedance laws) are analysed; a finished run's inputs are concrete."""
     advice = ("lower the gains, shorten the control period (the reference's sample step), or give the physics a "
               "finer step under it with substeps=")
-    if config.law.law not in ("jt", "full") or _traced(gains.K) or _traced(gains.B) or _traced(q0):
+    if config.law.law not in ("jt", "full"):
         return advice
     loop = stability.sampled_loop(arm, np.asarray(gains.K), np.asarray(gains.B), np.asarray(q0), dt,
                                   substeps=config.substeps, delay=config.actuator.delay)

@@ -31,13 +31,13 @@ _MARGINAL = 1e-6
 class SampledLoop:
     """Attributes:
       radius: spectral radius of one control period's map (at most 1: stable at this configuration).
-      max_dt: the longest control period (s) at which it is stable, with the same gains.
       joint: the joint moving most in the least stable mode at the given period.
+      max_dt: the longest control period (s) at which it is stable, with the same gains.
     """
 
     radius: float
-    max_dt: float
     joint: str
+    max_dt: float
 
     @property
     def stable(self) -> bool:
@@ -53,23 +53,20 @@ def sampled_loop(arm: Arm, K, B, q, dt: float, *, substeps: int = 1, delay: int 
       >>> sampled_loop(arm, [100.0] * 6, [10.0] * 6, [0.3, 0.6], 1e-3).stable
       True
     """
-    q = np.asarray(q, float)
-    data = mujoco.MjData(arm.mj_model)
-    data.qpos[:] = q
-    mujoco.mj_forward(arm.mj_model, data)
-    M = np.zeros((arm.nv, arm.nv))
-    mujoco.mj_fullM(arm.mj_model, data, M)
-    _, _, J = arm.site_kinematics(q)
+    m, data = arm.mj_model, mujoco.MjData(arm.mj_model)
+    data.qpos[:] = np.asarray(q, float)
+    mujoco.mj_forward(m, data)
+    M, J = np.zeros((arm.nv, arm.nv)), np.zeros((6, arm.nv))
+    mujoco.mj_fullM(m, data, M)
+    mujoco.mj_jacSite(m, data, J[:3], J[3:], arm.ee_site_id)
     Kq, D = (J.T @ _matrix(g) @ J for g in (K, B))
-    Dj = np.diag(arm.mj_model.dof_damping)
+    Dj = np.diag(m.dof_damping)
 
-    def one_period(period):
-        return _period_map(M, Dj, Kq, D, period, substeps, delay)
+    def stable_at(period):
+        return SampledLoop(*_radius(_period_map(M, Dj, Kq, D, period, substeps, delay), arm), max_dt=period).stable
 
-    radius, joint = _radius(one_period(dt), arm)
     periods = np.geomspace(1e-7, 1.0, 141)
-    stable = [_radius(one_period(p), arm)[0] <= 1 + _MARGINAL for p in periods]
-    first_unstable = next((i for i, ok in enumerate(stable) if not ok), None)
+    first_unstable = next((i for i, p in enumerate(periods) if not stable_at(p)), None)
     if first_unstable is None:
         max_dt = float(periods[-1])
     elif first_unstable == 0:
@@ -78,9 +75,10 @@ def sampled_loop(arm: Arm, K, B, q, dt: float, *, substeps: int = 1, delay: int 
         lo, hi = periods[first_unstable - 1], periods[first_unstable]
         for _ in range(40):
             mid = np.sqrt(lo * hi)
-            lo, hi = (mid, hi) if _radius(one_period(mid), arm)[0] <= 1 + _MARGINAL else (lo, mid)
+            lo, hi = (mid, hi) if stable_at(mid) else (lo, mid)
         max_dt = float(lo)
-    return SampledLoop(radius=float(radius), max_dt=max_dt, joint=joint)
+    radius, joint = _radius(_period_map(M, Dj, Kq, D, dt, substeps, delay), arm)
+    return SampledLoop(radius=radius, joint=joint, max_dt=max_dt)
 
 
 def _period_map(M, Dj, Kq, D, dt, substeps, delay):
@@ -107,7 +105,8 @@ def _matrix(gain) -> np.ndarray:
     return g if g.shape == (6, 6) else np.diag(g)
 
 
-def _radius(matrix, arm: Arm):
+def _radius(matrix, arm: Arm) -> tuple[float, str]:
+    """The spectral radius and the joint moving most in its mode."""
     values, vectors = np.linalg.eig(matrix)
     k = int(np.argmax(np.abs(values)))
     return float(np.abs(values[k])), arm.joint_names[int(np.argmax(np.abs(vectors[:arm.nv, k])))]
