@@ -6,8 +6,9 @@ writes with ``simulate`` inside (time to the first result, mostly compilation, a
 
 Prints tables and writes benchmarks/results/gradient.json. Memory is XLA's own accounting of the
 compiled program (temporary buffers), read with ``compiled.memory_analysis()``. The idioms run
-twice: in this process, and in a fresh one started with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``
-(XLA reads its flags once, at start), where every ``jax.jit`` compiles as ``jaximp.jit`` does.
+twice: in this process, and in a fresh one under jaximp's process flags
+(``jaximp.compile.PROCESS_FLAGS``; XLA reads its flags once, at start), where every ``jax.jit``
+compiles as ``jaximp.jit`` does.
 """
 
 import argparse
@@ -62,7 +63,7 @@ def main():
     rows = idioms(args.idiom_T)
     flagged = idioms_with_process_flags(args.idiom_T)
     print(f"\n{f'idiom, T = {args.idiom_T}, float32 (s)':<36}{'first call':>15}{'later call':>12}"
-          f"{'XLA_FLAGS: first':>18}{'later':>8}")
+          f"{'flags: first':>18}{'later':>8}")
     for row, other in zip(rows, flagged):
         row.update(flags_first_s=other["first_s"], flags_later_s=other["later_s"])
         print(f"{row['idiom']:<36}{row['first_s']:>15.1f}{row['later_s']:>12.3f}{row['flags_first_s']:>18.1f}"
@@ -104,8 +105,8 @@ def idioms(T):
 
 
 def idioms_with_process_flags(T):
-    """:func:`idioms` in a fresh process whose ``XLA_FLAGS`` switch the fusion emitters off."""
-    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+    """:func:`idioms` in a fresh process under jaximp's process flags."""
+    flags = " ".join(_compile.PROCESS_FLAGS)
     out = subprocess.run([sys.executable, "-m", "benchmarks.gradient", "--idioms-json", "--idiom-T", str(T)],
                          env=dict(os.environ, XLA_FLAGS=flags), cwd=Path(__file__).parent.parent,
                          capture_output=True, text=True, check=True)
