@@ -527,7 +527,9 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("simulate", "tune", "sweep"):
-        if argv is None:  # run as a program: this process is jaximp's alone
+        # Run as a program, this process is jaximp's alone. Only simulate gains: tune's and sweep's
+        # programs compile longer under the flags, which cost more than they saved in a 60 s tuning run.
+        if argv is None and args.command == "simulate":
             _process_flags()
         _all_cores()
         _warm_starts(args)

@@ -66,7 +66,7 @@ def use_process_flags() -> str:
     ``jax.jit`` compiles as :func:`jit` does, see :func:`process_options`) and the rollout's loop
     compiled into one kernel, which runs small batches several times faster (the README's
     "Process flags"). A flag the user already set is left as it is. XLA reads its flags once, so
-    call this right after ``import jaximp``, before any JAX computation; the command line does.
+    call this right after ``import jaximp``, before any JAX computation; ``jaximp simulate`` does.
     They apply to every program of the process, which is why importing jaximp does not set them.
 
     Returns:
