@@ -527,8 +527,9 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("simulate", "tune", "sweep"):
-        # Run as a program, this process is jaximp's alone. Only simulate gains: tune's and sweep's
-        # programs compile longer under the flags, which cost more than they saved in a 60 s tuning run.
+        # Run as a program, this process is jaximp's alone. Only simulate gains: tune's programs
+        # compile longer under the flags, which cost more than they saved in a 60 s tuning run, and
+        # sweeps of 1024 settings ran no faster (benchmarks.process_flags).
         if argv is None and args.command == "simulate":
             _process_flags()
         _all_cores()
