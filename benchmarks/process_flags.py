@@ -44,7 +44,7 @@ def measure(T, batch_sizes):
         if B <= 64:
             programs["gradient"] = jax.vmap(jax.grad(lambda g: loss(g, True)))
         for name, fn in programs.items():
-            with _compile.staged_derivatives(B >= 48):
+            with _compile.staged_derivatives(_compile.stage_derivatives_for(B)):
                 t0 = time.perf_counter()
                 compiled = jax.jit(fn, compiler_options=_compile.CPU_COMPILER_OPTIONS).lower(gains).compile()
                 compile_s = time.perf_counter() - t0

@@ -95,15 +95,40 @@ def options_in_effect() -> bool:
     return inside() or process_options()
 
 
+def loops_hoisted() -> bool:
+    """True when this process's ``XLA_FLAGS`` compile a rollout's loop into one kernel: an
+    ``xla_cpu_small_while_loop_byte_threshold`` of 1 MB or more in ``--xla_backend_extra_options``
+    (the smallest measured to hoist the PUMA's rollout; :func:`use_process_flags` sets
+    :data:`SMALL_LOOP_BYTES`). XLA keeps the last ``--xla_backend_extra_options``."""
+    values = [value for name, value in _xla_flags() if name == "--xla_backend_extra_options"]
+    options = dict(option.split("=", 1) for option in (values[-1].split(",") if values else []) if "=" in option)
+    threshold = options.get("xla_cpu_small_while_loop_byte_threshold", "").strip()
+    return threshold.isdigit() and int(threshold) >= 1_000_000
+
+
+# Without hoisted loops the staged derivative's conditionals, a few hundred kernels more per step
+# each with a fixed cost, pay only from about this many rows per device (the PUMA's checkpointed
+# gradient at B = 1: 3x a forward run against 12x staged).
+STAGED_FROM_ROWS = 48
+
+
+def stage_derivatives_for(rows: int) -> bool:
+    """Whether a gradient of ``rows`` rollouts per device is faster with staged derivatives
+    (:func:`staged_derivatives`): always with hoisted loops (:func:`loops_hoisted`; T = 1000, f32,
+    2 cores: 2.5x faster at 8 rows, 3.5x at 32, 4.2x at 64, level at 1), where the conditionals
+    cost nothing per kernel; otherwise from :data:`STAGED_FROM_ROWS`."""
+    return loops_hoisted() or rows >= STAGED_FROM_ROWS
+
+
 def derivatives_staged() -> bool:
     """Whether :func:`jaximp.staging.staged` stages derivatives now: inside
-    :func:`staged_derivatives`, what that says; otherwise only where :func:`options_in_effect`
-    is not. Under its
-    compiler options the plain derivative is safe, and for small batches much faster (the PUMA's
-    checkpointed gradient at B = 1: 3x a forward run against 12x staged; the staged one wins from
-    about 48 settings)."""
+    :func:`staged_derivatives`, what that says; with hoisted loops (:func:`loops_hoisted`), yes;
+    otherwise only where :func:`options_in_effect` is not. Under its compiler options the plain
+    derivative is safe, and for a few rows faster (:func:`stage_derivatives_for`)."""
     chosen = getattr(_state, "staged", None)
-    return (not options_in_effect()) if chosen is None else chosen
+    if chosen is not None:
+        return chosen
+    return loops_hoisted() or not options_in_effect()
 
 
 @contextlib.contextmanager

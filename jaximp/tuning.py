@@ -96,8 +96,6 @@ class TuneResult:
 # (thousands of small kernels) dominates below it, and two devices then ran 0.6x the speed of one
 # (benchmarks/tune_devices.py: 64 rows 0.62x, 128 rows 1.04x, 256 rows 1.31x, 1024 rows 1.50x).
 _MIN_ROWS_PER_DEVICE = 64
-# From about this many rows per device the staged derivative (jaximp.compile.derivatives_staged) is faster.
-_STAGED_FROM_ROWS = 48
 # A step whose loss exceeds this many times the start's best is undone (see tune).
 REJECT_RATIO = 1.5
 # The default optimiser's initial learning rate: on the realistic plant (the default problem of
@@ -384,7 +382,7 @@ def _descent_step(problem: _Problem, optimizer, starts: int):
     n_dev, per_device, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
 
     def one_row(th, row, w):
-        with _compile.staged_derivatives(per_device >= _STAGED_FROM_ROWS):
+        with _compile.staged_derivatives(_compile.stage_derivatives_for(per_device)):
             value, grads = jax.value_and_grad(problem.row_loss)(th, row)
         return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
 

@@ -151,6 +151,20 @@ def test_process_flags_are_read_from_the_environment(monkeypatch, flags, on):
     assert jaximp.compile.process_options() is on and jaximp.compile.derivatives_staged() is not on
 
 
+@pytest.mark.parametrize("flags, hoisted", [(" ".join(jaximp.compile.PROCESS_FLAGS), True),
+                                            ("--xla_backend_extra_options=a=1,xla_cpu_small_while_loop_byte_threshold=1000000", True),
+                                            ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000", False),
+                                            ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=10000000 "
+                                             "--xla_backend_extra_options=a=1", False), ("", False)])
+def test_hoisted_loops_are_read_from_the_environment_and_stage_derivatives(monkeypatch, flags, hoisted):
+    monkeypatch.setenv("XLA_FLAGS", flags)
+    assert jaximp.compile.loops_hoisted() is hoisted
+    assert jaximp.compile.stage_derivatives_for(1) is hoisted and jaximp.compile.stage_derivatives_for(64)
+    assert jaximp.compile.derivatives_staged()  # no fusion-emitter flag here: staged either way
+    monkeypatch.setenv("XLA_FLAGS", flags + " --xla_cpu_use_fusion_emitters=false")
+    assert jaximp.compile.derivatives_staged() is hoisted
+
+
 def test_mjx_inside_a_foreign_trace_warns(planar, x64):
     ref = planar_reference(planar, 0.005)
     loss = lambda K: jaximp.simulate(planar, ref, jaximp.Gains(K=K, B=[5.0] * 6), q0=Q0, engine="mjx").q[-1, 0]  # noqa: E731
