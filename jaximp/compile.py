@@ -12,7 +12,8 @@ cached, but with XLA's default options. The serial-chain engine is staged so tha
 need the options (:mod:`jaximp.staging`); MJX does, and :func:`inside` lets ``simulate`` say so.
 Under the options derivatives are left unstaged (:func:`derivatives_staged`), faster for small
 batches; so they are under any trace when the user's ``XLA_FLAGS`` switch the emitters off for the
-whole process (:func:`process_options`).
+whole process (:func:`process_options`), unless those flags also compile the rollout's loop into one
+kernel (:func:`loops_hoisted`), where the staged derivative's conditionals cost nothing per kernel.
 """
 
 from __future__ import annotations

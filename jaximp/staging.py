@@ -9,7 +9,8 @@ conditional, whose transpose (reverse mode) is a conditional again. The whole pr
 included, is then safe under plain ``jax.jit``/``jax.grad`` without jaximp's compiler options.
 Under those options (:func:`jaximp.jit`) the derivative is left plain unless asked for
 (:func:`jaximp.compile.derivatives_staged`): each conditional has a fixed cost, which dominates
-small batches.
+small batches; where XLA compiles the whole loop into one kernel
+(:func:`jaximp.compile.loops_hoisted`) that cost is gone, and derivatives are staged.
 """
 
 from __future__ import annotations
