@@ -322,7 +322,9 @@ def test_force_gains_in_gains_sweep_and_match_the_config_s(arm, tmp_path):
     res = jaximp.sweep(arm, sc.reference, gains, q0=q0, scene=lower, law="hybrid", keep="trajectories", stride=1)
     F = np.asarray(res.trajectories.F_ext)
     config = jaximp.simulate(arm, sc.reference, sc.gains, q0=q0, scene=lower, law="hybrid")
-    np.testing.assert_allclose(F[0], np.asarray(config.F_ext), atol=1e-3)
+    # float32: the batched program and the single one round differently through contact (up to
+    # 0.1 % here); a row without the z integral is hundreds of N away
+    np.testing.assert_allclose(F[0], np.asarray(config.F_ext), rtol=5e-3, atol=1e-3)
     np.testing.assert_array_equal(F[1], F[2])
     assert np.max(np.abs(F[0, :, 2] - F[2, :, 2])) > 1.0
     back = jaximp.load_sweep(res.save(tmp_path / "sweep.npz"))

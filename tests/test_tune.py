@@ -208,13 +208,19 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     assert spread.loss_history_all.shape == (2, jaximp.tuning.DEFAULT_STARTS)
     assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0], rel=1e-5)
     assert len(set(np.round(spread.loss_history_all[0], 4))) == jaximp.tuning.DEFAULT_STARTS
-    # ... or the best distinct settings of the scale grid, best first (scored again by the
-    # gradient's program: float32 differences); the grid holds gains0, so they start lower.
-    first = tune(sc, sc.gains, method="gradient", steps=2, scale_grid=True).loss_history_all[0]
-    assert first.shape == (jaximp.tuning.DEFAULT_STARTS,) and np.all(np.diff(first) >= -1e-3 * first[1:])
-    assert first[0] < spread.loss_history_all[0, 0]
     with pytest.raises(JaximpError, match="starts must be a positive integer"):
         tune(sc, sc.gains, method="gradient", starts=0)
+
+
+def test_tune_starts_from_the_scale_grids_best_settings(planar, x64):
+    """With scale_grid=True gradient descent starts from the grid's best distinct settings, best
+    first; the grid holds gains0, so they start lower. float64: the grid's stiffest settings
+    (K x 1000 on this light arm) amplify rounding, and the gradient's program, scoring them
+    again, rounded one 17 % away in float32 on one machine."""
+    sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    first = tune(sc, sc.gains, method="gradient", steps=2, scale_grid=True).loss_history_all[0]
+    assert first.shape == (jaximp.tuning.DEFAULT_STARTS,) and np.all(np.diff(first) >= -1e-3 * first[1:])
+    assert first[0] < tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0]
 
 
 def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
@@ -336,9 +342,14 @@ def test_tune_tunes_the_laws_other_gains_with_their_parameterisations(planar):
     sc = Scenario(planar, ref, gains0, q0=Q0, wall=wall)
     force = param.ForceGains(kp_bounds=(0.01, 5.0), ki_bounds=(0.5, 500.0))
     objective = Objective(position=1.0, contact_force=1.0)
+    start = None  # the loss at gains0: the gradient's first step, from gains0 alone
     for method, kw in (("gradient", dict(steps=8, starts=1)), ("cmaes", dict(steps=3, population=8, scale_grid=False))):
         result = tune(sc, gains0, method=method, law="hybrid", param=force, objective=objective, **kw)
-        assert result.loss_history[-1] < result.loss_history[0], (method, result.loss_history)
+        start = result.loss_history[0] if start is None else start
+        # CMA-ES's generations are random draws around gains0: its best beats gains0, not
+        # necessarily its first generation's best
+        assert result.loss_history.min() < start, (method, start, result.loss_history)
+        assert method == "cmaes" or result.loss_history[-1] < start, result.loss_history
         kp, ki = np.asarray(result.gains.force_kp), np.asarray(result.gains.force_ki)
         assert 0.01 <= kp[2] <= 5.0 and 0.5 <= ki[2] <= 500.0 and kp[0] == ki[0] == 0.0
         assert (kp[2], ki[2]) != (0.05, 1.0)
