@@ -118,7 +118,7 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
 def test_second_simulate_loads_its_programs_from_the_compilation_cache(tmp_path):
     """The CLI keeps compiled programs under $XDG_CACHE_HOME/jaximp: a second identical run finds
     every program there (it adds no entry), and --no-cache leaves the cache alone."""
-    env = {k: v for k, v in os.environ.items() if k != CACHE_ENV}
+    env = {k: v for k, v in os.environ.items() if k != CACHE_ENV and not k.startswith("JAX_")}  # not the suite's cache
     env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
     cache = tmp_path / "cache" / "jaximp"
 

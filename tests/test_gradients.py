@@ -95,20 +95,30 @@ def test_compiled_gradient_computes_the_chain_once_per_pass():
     assert len(re.findall(r" conditional\(", hlo)) >= 3 * (arm.mj_model.nbody - 1)
 
 
+def planar_problem():
+    """A 20-step move of the planar arm: ``(loss(K), K)`` in float32, for the process-flags test."""
+    arm = jaximp.load_arm("planar2")
+    ref = planar_reference(arm, 0.019)
+
+    def loss(K):
+        return jnp.mean(jnp.sum(jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=[5.0] * 6), q0=Q0).e[:, :3] ** 2, -1))
+
+    return loss, jnp.full(6, 60.0, jnp.float32)
+
+
 _CHILD = """
-import json, re, jaximp
+import json, re, sys
+sys.path.insert(0, sys.argv[1])
+import jaximp
 jaximp.compile.use_process_flags()
-import jax, jax.numpy as jnp
-from jaximp import scenario
-arm = scenario.default_arm()
-ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
-q0 = jaximp.solve_ik(arm, scenario.START)
-loss = lambda K: jnp.mean(jnp.sum(jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=scenario.B_DEFAULT), q0=q0).e[:, :3] ** 2, -1))
-K = jnp.asarray(scenario.K_DEFAULT, jnp.float32)
+import jax
+from test_gradients import planar_problem
+loss, K = planar_problem()
 out = {}
 for name, wrap in (("jax.jit", jax.jit), ("jaximp.jit", jaximp.jit)):
-    hlo = wrap(jax.grad(loss)).lower(K).compile().as_text()
-    out[name] = [len(re.findall(r" conditional\\(", hlo)), "xla_cpu_small_call" in hlo, wrap(jax.grad(loss))(K).tolist()]
+    compiled = wrap(jax.grad(loss)).lower(K).compile()
+    hlo = compiled.as_text()
+    out[name] = [len(re.findall(r" conditional\\(", hlo)), "xla_cpu_small_call" in hlo, compiled(K).tolist()]
 print(json.dumps(out))
 """
 
@@ -116,19 +126,17 @@ print(json.dumps(out))
 def test_process_flags_give_plain_jit_jaximps_program():
     """Under jaximp's process flags (``jaximp.compile.use_process_flags`` in a fresh process: XLA
     reads its flags once), ``jax.jit(jax.grad(loss))`` compiles the program ``jaximp.jit`` does:
-    the same conditionals (derivatives unstaged), the rollout's loop as one kernel (XLA's small
-    call), and the gradient of this process's default compilation."""
+    the same conditionals, the rollout's loop as one kernel (XLA's small call), and the gradient
+    of this process's default compilation."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=600)
+    tests = os.path.dirname(os.path.abspath(__file__))
+    out = subprocess.run([sys.executable, "-c", _CHILD, tests], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     rows = json.loads(out.stdout.splitlines()[-1])
     assert rows["jax.jit"][:2] == rows["jaximp.jit"][:2] and rows["jax.jit"][0] > 0 and rows["jax.jit"][1]
     np.testing.assert_allclose(rows["jax.jit"][2], rows["jaximp.jit"][2], rtol=1e-6)
-    arm = scenario.default_arm()
-    ref = jaximp.quintic(scenario.START, scenario.END, 0.02, 1e-3)
-    q0 = jaximp.solve_ik(arm, scenario.START)
-    loss = lambda K: jnp.mean(jnp.sum(jaximp.simulate(arm, ref, jaximp.Gains(K=K, B=scenario.B_DEFAULT), q0=q0).e[:, :3] ** 2, -1))  # noqa: E731
-    here = jaximp.jit(jax.grad(loss))(jnp.asarray(scenario.K_DEFAULT, jnp.float32))
+    loss, K = planar_problem()
+    here = jaximp.jit(jax.grad(loss))(K)
     np.testing.assert_allclose(rows["jaximp.jit"][2], here, rtol=1e-5, atol=1e-5 * float(jnp.abs(here).max()))  # float32
 
 

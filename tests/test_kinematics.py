@@ -10,6 +10,7 @@ import pytest
 from jax.test_util import check_grads
 
 import jaximp
+from finite_differences import check_directional_derivatives
 from jaximp import kinematics, rotation
 
 
@@ -53,8 +54,8 @@ def test_jax_kinematics_match_c_mujoco(request, puma, precision):
 
 def test_gradients_of_pose_jacobian_and_orientation_error(puma, x64):
     q = jnp.asarray(random_q(puma, 1, seed=3)[0])
-    pose_and_jac = jax.jit(lambda q: (kinematics.ee_pose(puma, q), kinematics.ee_jacobian(puma, q)))
-    check_grads(pose_and_jac, (q,), order=1, modes=["fwd", "rev"])
+    pose_and_jac = lambda q: (kinematics.ee_pose(puma, q), kinematics.ee_jacobian(puma, q))  # noqa: E731
+    check_directional_derivatives(pose_and_jac, (q,), modes=("fwd", "rev"), eps=1e-5, rtol=1e-6, atol=1e-8)
     R0 = rotation.rpy_to_matrix(jnp.array([0.3, -0.4, 1.2]))
     err = jax.jit(lambda w: rotation.orientation_error(R0, rotation.exp(w) @ R0))
     for w in [jnp.zeros(3), jnp.array([0.2, -0.1, 0.5]), jnp.array([0.0, 0.0, 3.0])]:
