@@ -14,6 +14,15 @@ import numpy as np
 import jaximp
 
 
+def central_difference(fn, args, direction, eps=1e-6):
+    """``(fn(args + eps d) - fn(args - eps d)) / (2 eps)`` for a scalar ``fn``: ``direction`` has
+    one array per argument, or None for an argument held fixed."""
+    def moved(sign):
+        return float(fn(*(a if d is None else a + sign * eps * d for a, d in zip(args, direction))))
+
+    return (moved(1) - moved(-1)) / (2 * eps)
+
+
 def check_directional_derivatives(fn, args, modes=("rev",), eps=1e-6, rtol=1e-4, atol=1e-5, seed=0):
     """``fn(*args)`` (``args`` arrays; outputs any tree of arrays, contracted with fixed random
     weights to one number): its derivative along a random direction of ``args``, by reverse
@@ -27,9 +36,7 @@ def check_directional_derivatives(fn, args, modes=("rev",), eps=1e-6, rtol=1e-4,
     def loss(*a):
         return sum(jnp.vdot(w, out) for w, out in zip(jax.tree_util.tree_leaves(weights), jax.tree_util.tree_leaves(fn(*a))))
 
-    f = jaximp.jit(loss)
-    moved = lambda sign: float(f(*(a + sign * eps * d for a, d in zip(args, direction))))  # noqa: E731
-    expected = (moved(1) - moved(-1)) / (2 * eps)
+    expected = central_difference(jaximp.jit(loss), args, direction, eps)
     derivative = {
         "rev": lambda: sum(float(jnp.vdot(g, d)) for g, d in zip(jaximp.jit(jax.grad(loss, argnums=tuple(range(len(args)))))(*args), direction)),
         "fwd": lambda: float(jaximp.jit(lambda *a: jax.jvp(loss, a, direction)[1])(*args)),

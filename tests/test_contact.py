@@ -13,6 +13,7 @@ import jaximp
 from jaximp import JaximpError, engines, metrics, param, rollout, scenario, scene
 from jaximp.objectives import Objective
 from jaximp.simulate import make_config, prepare_inputs
+from finite_differences import central_difference
 from mujoco_replay import replay_in_c_mujoco
 
 
@@ -97,11 +98,8 @@ def test_wall_gradient_matches_finite_differences(arm, x64):
     grad = jax.jit(jax.grad(loss))(p)
     steps = np.array([1e-5, 1e-5, 1e-8])
     value = jax.jit(loss)
-    for i in range(3):
-        e = np.zeros(3)
-        e[i] = steps[i]
-        fd = (value(p + e) - value(p - e)) / (2 * steps[i])
-        np.testing.assert_allclose(grad[i], fd, rtol=1e-4)
+    for i, e in enumerate(np.eye(3)):
+        np.testing.assert_allclose(grad[i], central_difference(value, (p,), (e,), eps=steps[i]), rtol=1e-4)
     assert np.all(np.abs(grad) > 0)
 
 
@@ -148,10 +146,8 @@ def test_payload_mass_and_centre_are_program_inputs(arm, x64):
     misfit = lambda p: jnp.sum((run(p).q - measured) ** 2)  # noqa: E731
     grad = jax.jit(jax.grad(misfit))(p)
     value = jax.jit(misfit)
-    for i, h in enumerate([1e-4] * 4):
-        e = np.zeros(4)
-        e[i] = h
-        np.testing.assert_allclose(grad[i], (value(p + e) - value(p - e)) / (2 * h), rtol=1e-4)
+    for i, e in enumerate(np.eye(4)):
+        np.testing.assert_allclose(grad[i], central_difference(value, (p,), (e,), eps=1e-4), rtol=1e-4)
 
 
 def test_link_masses_are_program_inputs(arm, x64):
@@ -374,10 +370,8 @@ def test_contact_gains_gradient_matches_finite_differences(arm, x64):
     p = jnp.array([1.0, 0.5])
     grad = jax.jit(jax.grad(loss))(p)
     value = jax.jit(loss)
-    for i in range(2):
-        e = np.zeros(2)
-        e[i] = 1e-5
-        np.testing.assert_allclose(grad[i], (value(p + e) - value(p - e)) / 2e-5, rtol=1e-4)
+    for i, e in enumerate(np.eye(2)):
+        np.testing.assert_allclose(grad[i], central_difference(value, (p,), (e,), eps=1e-5), rtol=1e-4)
     assert np.all(np.abs(grad) > 0)
 
 

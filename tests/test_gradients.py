@@ -18,6 +18,7 @@ import pytest
 import jaximp
 from jaximp import scenario
 
+from finite_differences import central_difference
 from test_tune import Q0, planar_reference
 
 T = 40
@@ -37,19 +38,10 @@ def problem(planar, x64):
     return loss, args
 
 
-def central_difference(loss, args, argnum, direction, h=1e-6):
-    def at(sign):
-        moved = list(args)
-        moved[argnum] = args[argnum] + sign * h * direction
-        return float(loss(*moved))
-
-    return (at(1) - at(-1)) / (2 * h)
-
-
 def test_every_idiom_gives_the_finite_difference_gradient(problem):
     loss, args = problem
     s = args[0]
-    fd = np.array([central_difference(loss, args, 0, e) for e in np.eye(2)])
+    fd = np.array([central_difference(loss, (s,), (e,)) for e in np.eye(2)])
     grads = {
         "grad": jax.grad(loss)(s),
         "value_and_grad": jax.value_and_grad(loss)(s)[1],
@@ -70,7 +62,7 @@ def test_gradient_with_respect_to_the_scenario_inputs(problem, argnum, name):
     direction = np.random.default_rng(argnum).normal(size=args[argnum].shape)
     g = jax.jit(jax.grad(loss, argnums=argnum))(*args)
     ad = float(np.sum(np.asarray(g) * direction))
-    fd = central_difference(loss, args, argnum, direction)
+    fd = central_difference(loss, args, [direction if i == argnum else None for i in range(len(args))])
     assert abs(ad) > 0 and abs(ad - fd) <= 1e-4 * abs(ad), (name, ad, fd)
 
 
@@ -224,7 +216,7 @@ def test_full_law_gradient_on_the_puma_with_damped_least_squares(x64):
 
     s, position = jnp.array([1.0, 1.0]), jnp.asarray(ref.position)
     f = jax.jit(loss)
-    fd = np.array([(float(f(s + 1e-6 * e, position)) - float(f(s - 1e-6 * e, position))) / 2e-6 for e in np.eye(2)])
+    fd = np.array([central_difference(f, (s, position), (e, None)) for e in np.eye(2)])
     np.testing.assert_allclose(np.asarray(jax.jit(jax.grad(loss))(s, position)), fd, rtol=1e-4)
     positions = jnp.stack([position, position + jnp.array([0.0, 0.0, 0.01])])
     values, grads = jaximp.jit(jax.vmap(jax.value_and_grad(loss), in_axes=(None, 0)))(s, positions)
@@ -264,7 +256,7 @@ def test_gradient_through_the_realistic_plant(planar, x64):
         return 1e6 * jnp.mean(jnp.sum(r.e[:, :3] ** 2, -1)) + jnp.sum(r.q[-1] ** 2)
 
     s = jnp.array([1.0, 1.0])
-    fd = np.array([central_difference(loss, (s,), 0, e) for e in np.eye(2)])
+    fd = np.array([central_difference(loss, (s,), (e,)) for e in np.eye(2)])
     np.testing.assert_allclose(np.asarray(jax.jit(jax.grad(loss))(s)), fd, rtol=1e-4)
     quantized = jax.grad(lambda s: loss(s, dataclasses.replace(smooth, quantization=1e-4)))(s)
     assert np.all(np.isfinite(np.asarray(quantized))) and np.allclose(quantized, fd, rtol=0.2)

@@ -11,6 +11,7 @@ from jaximp.objectives import Objective
 from jaximp.scenario import Scenario
 from jaximp.schedule import GainSchedule, smooth_basis, stability_margins
 from jaximp.tuning import tune
+from finite_differences import central_difference
 from test_tune import Q0, planar_reference
 
 GAINS = jaximp.Gains(K=[300.0, 200, 250, 10, 20, 15], B=[20.0, 15, 25, 1, 2, 1.5])
@@ -95,12 +96,10 @@ def test_schedule_gradient_matches_finite_differences(planar, x64):
     flat, unravel = jax.flatten_util.ravel_pytree(theta0)
     grad = jaximp.jit(jax.grad(loss))(flat)
     v = rng.normal(size=flat.shape)
-    h = 1e-6
-    f = jaximp.jit(loss)
-    fd = (f(flat + h * v) - f(flat - h * v)) / (2 * h)
+    fd = central_difference(jaximp.jit(loss), (flat,), (v,))
     ad = float(jnp.dot(grad, v))
     assert np.isfinite(ad) and abs(ad) > 0
-    assert abs(float(fd) - ad) <= 1e-4 * abs(ad), (float(fd), ad)
+    assert abs(fd - ad) <= 1e-4 * abs(ad), (fd, ad)
 
 
 @pytest.mark.parametrize("method", ["cmaes", "gradient"])

@@ -18,6 +18,7 @@ from jaximp import JaximpError, metrics, objectives, param
 from jaximp.objectives import Objective
 from jaximp.scenario import Scenario
 from jaximp.tuning import tune
+from finite_differences import central_difference
 
 Q0 = np.array([0.6, -1.0])
 
@@ -41,12 +42,10 @@ def fd_check(loss, K, B, rel=1e-4):
     grad = jaximp.jit(jax.grad(loss, argnums=(0, 1)))(K, B)
     rng = np.random.default_rng(0)
     vK, vB = rng.normal(size=6) * np.asarray(K), rng.normal(size=6) * np.asarray(B)
-    h = 1e-6
-    f = jaximp.jit(loss)
-    fd = (f(K + h * vK, B + h * vB) - f(K - h * vK, B - h * vB)) / (2 * h)
+    fd = central_difference(jaximp.jit(loss), (K, B), (vK, vB))
     ad = float(np.dot(grad[0], vK) + np.dot(grad[1], vB))
     assert np.isfinite(ad) and abs(ad) > 0
-    assert abs(float(fd) - ad) <= rel * abs(ad), (float(fd), ad)
+    assert abs(fd - ad) <= rel * abs(ad), (fd, ad)
 
 
 @pytest.mark.parametrize("case", ["jt", "full", "wall", "hybrid", "hybrid_tool_full", "admittance"])
