@@ -7,28 +7,55 @@ rates may be a number or a schedule ``step -> rate``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 
-class GradientTransformation(NamedTuple):
+@dataclasses.dataclass(frozen=True, eq=False)
+class GradientTransformation:
+    """An optimiser: ``init(params) -> state`` and ``update(grads, state, params) -> (updates,
+    state)``. ``key``: what makes two equal, the built-ins' name and settings, so that a program
+    built on one (``jaximp.tune``'s step) is reused for an equal one made again (a notebook cell run
+    twice); None: equal only to itself.
+
+    Example:
+      >>> adam(0.1) == adam(0.1), adam(0.1) == adam(0.2)
+      (True, False)
+    """
+
     init: Callable
     update: Callable
+    key: tuple | None = None
+
+    def __eq__(self, other):
+        if not isinstance(other, GradientTransformation):
+            return NotImplemented
+        return self is other or (self.key is not None and self.key == other.key)
+
+    def __hash__(self):
+        return id(self) if self.key is None else hash(self.key)
 
 
-def constant(value: float) -> Callable:
+@dataclasses.dataclass(frozen=True)
+class constant:
     """Schedule returning ``value`` at every step.
 
     Example:
       >>> round(float(constant(0.01)(7)), 6)
       0.01
     """
-    return lambda step: jnp.asarray(value, jnp.float32)
+
+    value: float
+
+    def __call__(self, step):
+        return jnp.asarray(self.value, jnp.float32)
 
 
-def cosine(init_value: float, decay_steps: int, alpha: float = 0.0) -> Callable:
+@dataclasses.dataclass(frozen=True)
+class cosine:
     """Cosine decay from ``init_value`` to ``alpha * init_value`` over ``decay_steps``, then held.
 
     Example:
@@ -37,11 +64,13 @@ def cosine(init_value: float, decay_steps: int, alpha: float = 0.0) -> Callable:
       [1.0, 0.55, 0.1, 0.1]
     """
 
-    def schedule(step):
-        frac = jnp.minimum(step, decay_steps) / decay_steps
-        return init_value * ((1 - alpha) * 0.5 * (1 + jnp.cos(jnp.pi * frac)) + alpha)
+    init_value: float
+    decay_steps: int
+    alpha: float = 0.0
 
-    return schedule
+    def __call__(self, step):
+        frac = jnp.minimum(step, self.decay_steps) / self.decay_steps
+        return self.init_value * ((1 - self.alpha) * 0.5 * (1 + jnp.cos(jnp.pi * frac)) + self.alpha)
 
 
 def _schedule(lr) -> Callable:
@@ -86,7 +115,7 @@ def adam(learning_rate=1e-3, b1: float = 0.9, b2: float = 0.999, eps: float = 1e
         updates = jax.tree_util.tree_map(lambda m, v: -rate * (m / c1) / (jnp.sqrt(v / c2) + eps), mu, nu)
         return updates, AdamState(count, mu, nu)
 
-    return GradientTransformation(init, update)
+    return GradientTransformation(init, update, ("adam", learning_rate, b1, b2, eps))
 
 
 class SgdState(NamedTuple):
@@ -116,7 +145,7 @@ def sgd(learning_rate=1e-2, momentum: float = 0.0, nesterov: bool = False) -> Gr
         rate = lr(state.count)
         return jax.tree_util.tree_map(lambda d: -rate * d, direction), SgdState(state.count + 1, velocity)
 
-    return GradientTransformation(init, update)
+    return GradientTransformation(init, update, ("sgd", learning_rate, momentum, nesterov))
 
 
 def global_norm(tree):
@@ -142,7 +171,7 @@ def clip_by_global_norm(max_norm: float) -> GradientTransformation:
         scale = jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-30))
         return jax.tree_util.tree_map(lambda g: g * scale, grads), state
 
-    return GradientTransformation(init, update)
+    return GradientTransformation(init, update, ("clip_by_global_norm", max_norm))
 
 
 def chain(*transforms: GradientTransformation) -> GradientTransformation:
@@ -163,7 +192,7 @@ def chain(*transforms: GradientTransformation) -> GradientTransformation:
             new_state.append(s)
         return grads, tuple(new_state)
 
-    return GradientTransformation(init, update)
+    return GradientTransformation(init, update, ("chain", transforms))
 
 
 def apply_updates(params, updates):

@@ -108,6 +108,9 @@ DEFAULT_LR = 0.5
 DEFAULT_STARTS = 8
 START_SPREAD = 0.5
 
+# One object, so that the programs built on it are kept across calls (_kept).
+DEFAULT_OPTIMIZER = optim.chain(optim.clip_by_global_norm(100.0), optim.adam(DEFAULT_LR))
+
 METHODS = ("cmaes", "gradient", "cmaes+gradient")
 # CMA-ES's initial step size in the parameterisation's unconstrained values, from gains0. On the
 # realistic plant over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal
@@ -279,6 +282,44 @@ def _setup(scenarios, law, actuator, law_config, dt, substeps):
     return config, arm, engine, (refs, q0, dq0, f_ext, model), dt
 
 
+def _kept(build):
+    """``build(*key)``, kept for the next call with an equal key (the last few): a jitted program
+    built afresh is traced and compiled afresh, and ``tune`` called again on the same problem (a
+    notebook's next cell, another seed) paid that again, 56 s of 64 for the gradient's 3 steps on
+    the free-space task, 17 s of 28 for CMA-ES's. A key that cannot be hashed (a parameterisation
+    or optimiser of the user's holding arrays) builds afresh."""
+    kept = functools.lru_cache(maxsize=8)(build)
+
+    @functools.wraps(build)
+    def get(*key):
+        try:
+            hash(key)
+        except TypeError:
+            return build(*key)
+        return kept(*key)
+
+    get.cache_clear = kept.cache_clear
+    return get
+
+
+@dataclasses.dataclass(frozen=True)
+class _RowLoss:
+    """``loss(theta, F_d, row)``: the objective of one (candidate, scenario) row (see
+    :func:`_row_objective`) for a candidate's unconstrained parameters ``theta``; hashable, so that
+    the programs built on it are kept (:func:`_kept`)."""
+
+    engine: object
+    config: object
+    objective: Objective
+    param: object
+    checkpoint: bool
+    truncation: int | None
+
+    def __call__(self, th, F_d, row):
+        return _row_objective(self.engine, self.config, self.objective, row, self.param.gains(th, F_d),
+                              checkpoint=self.checkpoint, truncation=self.truncation)
+
+
 def _row_objective(engine, config, objective, row, gains, **options):
     """The objective of one (gains, scenario) row: ``row = (reference, q0, dq0, f_ext, model
     params)`` of its scenario; ``options`` go to :func:`jaximp.rollout.rollout`."""
@@ -322,7 +363,7 @@ class _Problem:
 
     param: object
     F_d: jax.Array
-    row_loss: object  # (theta, row inputs) -> loss of one (candidate, scenario) row
+    row_loss: _RowLoss
     row_inputs: tuple  # per scenario, stacked on axis 0
     n_scenarios: int
     dtype: object
@@ -378,18 +419,26 @@ def _checked(gains):
 
 def _descent_step(problem: _Problem, optimizer, starts: int):
     """``(step, inputs)``: the jitted multi-start update ``step(theta, opt_state, scale, inputs) ->
-    (theta, opt_state, loss, grad norm, finite)`` (one entry per start) and its row inputs."""
-    n_dev, per_device, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
+    (theta, opt_state, loss, grad norm, finite)`` (one entry per start) and its inputs."""
+    n_dev, _, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
+    return _descent_program(problem.row_loss, optimizer, starts, n_dev), (problem.F_d, jnp.asarray(row_start), weight, inputs)
 
-    def one_row(th, row, w):
-        with _compile.staged_derivatives(_compile.stage_derivatives_for(per_device)):
-            value, grads = jax.value_and_grad(problem.row_loss)(th, row)
-        return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
 
-    rows = _devices.shard_batch(jax.vmap(one_row), n_dev, (0, 0, 0))
+@_kept
+def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
+    """:func:`_descent_step`'s program for rows sharded over ``n_dev`` devices."""
 
     def update(th, state, scale, inputs):
-        values, grads = rows(jax.tree_util.tree_map(lambda a: a[row_start], th), inputs, weight)
+        F_d, row_start, weight, row_inputs = inputs
+        staged = _compile.stage_derivatives_for(len(weight) // n_dev)
+
+        def one_row(th, row, w, F_d):
+            with _compile.staged_derivatives(staged):
+                value, grads = jax.value_and_grad(row_loss)(th, F_d, row)
+            return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
+
+        rows = _devices.shard_batch(jax.vmap(one_row, in_axes=(0, 0, 0, None)), n_dev, (0, 0, 0, None))
+        values, grads = rows(jax.tree_util.tree_map(lambda a: a[row_start], th), row_inputs, weight, F_d)
         per_start = lambda a: jax.ops.segment_sum(a, row_start, starts)  # noqa: E731
         loss, grads = per_start(values), jax.tree_util.tree_map(per_start, grads)
 
@@ -403,7 +452,7 @@ def _descent_step(problem: _Problem, optimizer, starts: int):
         th, state, norm, finite = jax.vmap(apply)(th, state, scale, grads)
         return th, state, loss, norm, finite
 
-    return _compile.jit(update), inputs
+    return _compile.jit(update)
 
 
 COMPILE_THREAD = "jaximp-gradient-compile"  # the name of the thread that _compiled_in_background starts
@@ -496,16 +545,29 @@ def _batch_loss(problem: _Problem, theta0, n: int):
     """``(loss, x0, unravel)``: ``loss(xs)`` is the loss of ``n`` candidates' flattened
     unconstrained parameters ``(n, P)`` (their mean over the scenarios, ``(n,)``, one sharded batch
     of forward rollouts); ``x0`` and ``unravel`` flatten and rebuild ``theta0``."""
-    x0, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: jnp.asarray(a, problem.dtype), theta0))
+    theta0 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, problem.dtype), theta0)
+    x0, unravel = ravel_pytree(theta0)
     n_dev, _, row_candidate, weight, inputs = problem.rows(n, 1)
-    rows = _devices.shard_batch(jax.vmap(lambda th, row, w: w * problem.row_loss(th, row)), n_dev, (0, 0, 0))
+    leaves, treedef = jax.tree_util.tree_flatten(theta0)
+    evaluate = _batch_loss_program(problem.row_loss, n, n_dev, treedef, tuple((a.shape, a.dtype) for a in leaves))
+    inputs = (problem.F_d, jnp.asarray(row_candidate), weight, inputs)
+    return lambda xs: np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float), x0, unravel
+
+
+@_kept
+def _batch_loss_program(row_loss: _RowLoss, n: int, n_dev: int, treedef, leaves: tuple):
+    """:func:`_batch_loss`'s program, for parameters of the structure ``treedef`` with ``leaves``
+    ``((shape, dtype), ...)``."""
+    _, unravel = ravel_pytree(jax.tree_util.tree_unflatten(treedef, [np.zeros(shape, dtype) for shape, dtype in leaves]))
+    rows = _devices.shard_batch(jax.vmap(lambda th, row, w, F_d: w * row_loss(th, F_d, row), in_axes=(0, 0, 0, None)), n_dev,
+                                (0, 0, 0, None))
 
     def evaluate(xs, inputs):
-        values = rows(jax.vmap(unravel)(xs[row_candidate]), inputs, weight)
+        F_d, row_candidate, weight, row_inputs = inputs
+        values = rows(jax.vmap(unravel)(xs[row_candidate]), row_inputs, weight, F_d)
         return jax.ops.segment_sum(values, row_candidate, n)
 
-    evaluate = _compile.jit(evaluate)
-    return lambda xs: np.asarray(evaluate(jnp.asarray(xs, problem.dtype), inputs), float), x0, unravel
+    return _compile.jit(evaluate)
 
 
 def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int, first, until=None):
@@ -774,6 +836,13 @@ def tune(
         than 64 rows per device (sharding those was measured slower).
       seed: CMA-ES's sampling, or the gradient starts' spread.
 
+    Called again on the same problem, ``tune`` reuses the programs it compiled (kept for the last
+    few problems): the same arm and scenes, as many scenarios of the same length, and the same law,
+    actuator, objective, parameterisation, method, population or starts, optimiser (an equal one:
+    the built-ins of :mod:`jaximp.optim` compare by their settings), checkpointing and devices.
+    Other ``gains0``, seeds, steps, budgets, and the scenarios' references and start poses do not
+    matter.
+
     Returns:
       a :class:`TuneResult`.
 
@@ -838,7 +907,7 @@ def tune(
     if method != "cmaes":
         # The default's decay follows the run's progress (steps or time budget) in _descend.
         scheduled = optimizer is None
-        optimizer = optimizer or optim.chain(optim.clip_by_global_norm(100.0), optim.adam(DEFAULT_LR))
+        optimizer = optimizer or DEFAULT_OPTIMIZER
 
     gains_np = jax.tree_util.tree_map(np.asarray, gains0)
     if gains0.batch_shape:
@@ -849,9 +918,6 @@ def tune(
     F_d = jnp.asarray(np.asarray(start_gains[0].F_d), q0.dtype)
     theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[param.init(g) for g in start_gains])
 
-    def row_loss(th, row):
-        return _row_objective(engine, config, objective, row, param.gains(th, F_d), checkpoint=checkpoint, truncation=truncation)
-
     fp = None
     if save_to is not None:
         save_to = Path(save_to)
@@ -860,7 +926,8 @@ def tune(
                    scale_grid, seed)
         fp = fingerprint(arm, options, inputs)
     report = progress if callable(progress) else (lambda step, total, best: None)
-    problem = _Problem(param=param, F_d=F_d, row_loss=row_loss, row_inputs=(refs, q0, dq0, f_ext, model),
+    problem = _Problem(param=param, F_d=F_d, row_loss=_RowLoss(engine, config, objective, param, checkpoint, truncation),
+                       row_inputs=(refs, q0, dq0, f_ext, model),
                        n_scenarios=len(scenarios), dtype=q0.dtype, devices=devices, steps=steps,
                        time_budget=time_budget, patience=patience, min_improvement=min_improvement,
                        progress=sys.stderr.isatty() if progress is None else progress is True, report=report,

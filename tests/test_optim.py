@@ -58,3 +58,18 @@ def test_clipping_and_schedules():
     np.testing.assert_allclose(optim.global_norm(g), 1.0, rtol=1e-6)
     sched = optim.cosine(1.0, 10, alpha=0.1)
     np.testing.assert_allclose([sched(0), sched(10), sched(20)], [1.0, 0.1, 0.1], rtol=1e-6)
+
+
+def test_optimisers_made_again_with_the_same_settings_are_equal():
+    """So that jaximp.tune keeps its program for an optimiser made again (a cell run twice)."""
+    made = lambda: optim.chain(optim.clip_by_global_norm(10.0), optim.adam(optim.cosine(0.02, 400, alpha=0.05)))  # noqa: E731
+    assert made() == made() and hash(made()) == hash(made())
+    assert optim.sgd(0.1, momentum=0.9) == optim.sgd(0.1, momentum=0.9)
+    for other in (optim.adam(0.1), optim.adam(0.02, b1=0.8), optim.adam(optim.constant(0.02)), optim.adam(optim.cosine(0.02, 400)),
+                  optim.sgd(0.02), optim.clip_by_global_norm(10.0), optim.chain(optim.adam(optim.cosine(0.02, 400, alpha=0.05)))):
+        assert other != made()
+    assert optim.sgd(0.1) != optim.sgd(0.1, momentum=0.9) != optim.sgd(0.1, momentum=0.9, nesterov=True)
+    # One of the user's own, from functions: equal only to itself.
+    adam = optim.adam(0.1)
+    own = optim.GradientTransformation(adam.init, adam.update)
+    assert own == own and own != optim.GradientTransformation(adam.init, adam.update) and own != adam

@@ -2,7 +2,6 @@
 ``simulate`` and the objective; and each task's tuned optimum, checked along every gain on a short
 version of the task (0.5 s, two draws, 60 CMA-ES generations)."""
 
-import jax
 import numpy as np
 import pytest
 
@@ -10,6 +9,7 @@ import jaximp
 from jaximp import tasks
 from jaximp.errors import JaximpError
 from jaximp.schedule import ContactGains, GainSchedule
+from compilations import compilations
 
 
 @pytest.fixture(scope="session")
@@ -93,13 +93,9 @@ def test_evaluate_batches_settings_and_refuses_bad_input(short_tasks):
     assert batch.shape == (2, 2) and np.all(np.isfinite(batch))
     np.testing.assert_allclose(batch[1], task.evaluate(jaximp.Gains(K=K[1], B=B[1])), rtol=1e-5)
     # Called again with other settings of the same shape (a search loop), it compiles nothing.
-    compiles = []
-    listen = lambda event, seconds, **kw: compiles.append(event) if listening and "backend_compile" in event else None  # noqa: E731
-    listening = True
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    again = task.evaluate(jaximp.Gains(K=2 * K, B=B))
-    listening = False
-    assert compiles == [] and not np.allclose(again, batch)
+    with compilations() as made:
+        again = task.evaluate(jaximp.Gains(K=2 * K, B=B))
+    assert made == [] and not np.allclose(again, batch)
     with pytest.raises(JaximpError, match="gains must be jaximp.Gains"):
         jaximp.evaluate(task.train, {"K": K})
     with pytest.raises(JaximpError, match="at least one scenario"):

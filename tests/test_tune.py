@@ -18,6 +18,7 @@ from jaximp import JaximpError, metrics, objectives, param
 from jaximp.objectives import Objective
 from jaximp.scenario import Scenario
 from jaximp.tuning import tune
+from compilations import compilations
 from finite_differences import central_difference
 
 Q0 = np.array([0.6, -1.0])
@@ -203,7 +204,11 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     assert stalled.steps < 30
     # One gains0: DEFAULT_STARTS starts in one batch, by default gains0 itself and spreads
     # around it...
-    spread = tune(sc, sc.gains, method="gradient", steps=2)
+    # Called again on the same problem (other steps, patience, gains0 or seed), tune traces and
+    # compiles nothing: it keeps its programs.
+    with compilations() as made:
+        spread = tune(sc, sc.gains, method="gradient", steps=2)
+    assert made == []
     assert spread.loss_history_all.shape == (2, jaximp.tuning.DEFAULT_STARTS)
     assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0], rel=1e-5)
     assert len(set(np.round(spread.loss_history_all[0], 4))) == jaximp.tuning.DEFAULT_STARTS
@@ -255,8 +260,10 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     assert tune(two, sc.gains, steps=1, population=12, seed=1, scale_grid=False).loss_history_all[0, 0] != result.loss_history_all[0, 0]
     # Another seed draws other candidates from the second generation on; patience stops a run
     # that no longer improves.
-    assert not np.array_equal(tune(sc, sc.gains, steps=2, population=12, seed=2).loss_history_all[1],
-                              tune(sc, sc.gains, steps=2, population=12, seed=1).loss_history_all[1])
+    seed2 = tune(sc, sc.gains, steps=2, population=12, seed=2)
+    with compilations() as made:
+        seed1 = tune(sc, sc.gains, steps=2, population=12, seed=1)
+    assert made == [] and not np.array_equal(seed2.loss_history_all[1], seed1.loss_history_all[1])
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
