@@ -285,9 +285,9 @@ def _setup(scenarios, law, actuator, law_config, dt, substeps):
 def _kept(build):
     """``build(*key)``, kept for the next call with an equal key (the last few): a jitted program
     built afresh is traced and compiled afresh, and ``tune`` called again on the same problem (a
-    notebook's next cell, another seed) paid that again, 56 s of 64 for the gradient's 3 steps on
-    the free-space task, 17 s of 28 for CMA-ES's. A key that cannot be hashed (a parameterisation
-    or optimiser of the user's holding arrays) builds afresh."""
+    notebook's next cell, another seed) paid that again (benchmarks/tune_again.py: the gradient's
+    second call took 64 s, 4.8 s with its program kept). A key that cannot be hashed (a
+    parameterisation or optimiser of the user's holding arrays) builds afresh."""
     kept = functools.lru_cache(maxsize=8)(build)
 
     @functools.wraps(build)
@@ -298,7 +298,6 @@ def _kept(build):
             return build(*key)
         return kept(*key)
 
-    get.cache_clear = kept.cache_clear
     return get
 
 
