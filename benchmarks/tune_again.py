@@ -6,7 +6,8 @@ per method: the second call reuses the first's programs instead of tracing and c
 The free-space task (``jaximp.tasks.free_space``: ``draws`` moves of ``duration`` s on the realistic
 plant), ``steps`` generations or gradient steps per call, the second call with another seed.
 Prints each call's wall time and the ratio, and how many traces and compilations JAX reported
-during each call (with the compilations' seconds; traces nest, so their times would overlap); writes benchmarks/results/tune_again.json.
+during each call (with the compilations' seconds; traces nest, so their times would overlap);
+writes benchmarks/results/tune_again.json.
 """
 
 import argparse
