@@ -12,7 +12,7 @@ from jaximp.arm import Arm, load_arm, with_payload
 from jaximp.compile import jit
 from jaximp.devices import use_cpu_cores
 from jaximp.control import Gains, LawConfig
-from jaximp.errors import ArmError, JaximpError, ResultFileError, SimulationWarning, UnreachablePoseError
+from jaximp.errors import ArmError, CompileWarning, JaximpError, ResultFileError, SimulationWarning, UnreachablePoseError
 from jaximp.ik import solve_ik
 from jaximp.kinematics import ee_jacobian, ee_pose
 from jaximp.result import Result, health_check, load_result
@@ -29,6 +29,7 @@ __all__ = [
     "Actuator",
     "Arm",
     "ArmError",
+    "CompileWarning",
     "ContactGains",
     "GainSchedule",
     "Gains",

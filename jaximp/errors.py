@@ -20,3 +20,8 @@ class ResultFileError(JaximpError):
 class SimulationWarning(UserWarning):
     """A run finished but something in it deserves a look: it diverged, or its Jacobian was
     ill-conditioned for a while."""
+
+
+class CompileWarning(UserWarning):
+    """This process's settings will make a program compile far longer than it needs to (say which,
+    and what to do instead)."""

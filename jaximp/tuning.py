@@ -18,6 +18,7 @@ import math
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -32,7 +33,7 @@ from jaximp import devices as _devices
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import LAW_GAINS, Gains
-from jaximp.errors import JaximpError
+from jaximp.errors import CompileWarning, JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.objectives import Objective
 from jaximp.param import Diagonal
@@ -845,6 +846,10 @@ def tune(
     Returns:
       a :class:`TuneResult`.
 
+    Warns:
+      CompileWarning: a gradient method in a process whose XLA flags hoist the rollout's loop
+      (:func:`jaximp.compile.use_process_flags`), under which its step compiles several times longer.
+
     Example:
       >>> from jaximp import Actuator, param, scenario
       >>> from jaximp.objectives import Objective
@@ -900,6 +905,12 @@ def tune(
         raise JaximpError("scale_grid searches around one gains0; a batch of gains0 is the starts themselves")
     if method != "gradient" and sigma is None:
         sigma = GRID_SIGMA if scale_grid else DEFAULT_SIGMA
+    if method != "cmaes" and _compile.loops_hoisted():
+        warnings.warn(
+            f"tune(method={method!r}): this process's XLA flags compile the rollout's loop into one kernel "
+            "(jaximp.compile.use_process_flags, or xla_cpu_small_while_loop_byte_threshold in XLA_FLAGS), and under them "
+            "the gradient step compiles several times longer (the PUMA 560's 42 full gains: 148 s against 40 s, README "
+            "\"Process flags\"); to tune, start Python without them", CompileWarning, stacklevel=2)
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, arm, engine, (refs, q0, dq0, f_ext, model), dt = _setup(scenarios, law, actuator, law_config, dt, substeps)
     param = Diagonal() if param is None else param

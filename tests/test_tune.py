@@ -5,6 +5,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import jax
@@ -315,6 +316,19 @@ def test_time_budget_stops_after_the_step_that_spends_it(planar, method):
     assert result.steps == 1 and len(result.loss_history) == 1 and result.after.q.shape == result.before.q.shape
     with pytest.raises(JaximpError, match="time_budget must be a positive number of seconds"):
         tune(sc, sc.gains, method=method, time_budget=0.0, **options)
+
+
+def test_gradient_tuning_warns_under_the_process_flags(planar, monkeypatch):
+    """Under XLA flags that hoist the rollout's loop a gradient step compiles several times longer:
+    tune says so (and why) before it starts; without them it does not. The run is the time-budget
+    test's, whose kept program it reuses."""
+    sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", jaximp.CompileWarning)
+        tune(sc, sc.gains, method="gradient", steps=50, time_budget=1e-6, starts=1)
+    monkeypatch.setenv("XLA_FLAGS", " ".join(jaximp.compile.PROCESS_FLAGS))
+    with pytest.warns(jaximp.CompileWarning, match="use_process_flags.*compiles several times longer"):
+        tune(sc, sc.gains, method="gradient", steps=50, time_budget=1e-6, starts=1)
 
 
 def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
