@@ -65,8 +65,9 @@ PROCESS_FLAGS = ("--xla_cpu_use_fusion_emitters=false",
 def use_process_flags() -> str:
     """Add jaximp's XLA flags to this process's ``XLA_FLAGS``: the fusion emitters off (so every
     ``jax.jit`` compiles as :func:`jit` does, see :func:`process_options`) and the rollout's loop
-    compiled into one kernel, which runs small batches several times faster (the README's
-    "Process flags"). A flag the user already set is left as it is. XLA reads its flags once, so
+    compiled into one kernel, which runs small batches several times faster but makes gradients
+    compile several times longer, too long for tuning by gradient (:func:`jaximp.tune` warns; the
+    README's "Process flags"). A flag the user already set is left as it is. XLA reads its flags once, so
     call this right after ``import jaximp``, before any JAX computation; ``jaximp simulate`` does.
     They apply to every program of the process, which is why importing jaximp does not set them.
 
