@@ -67,9 +67,10 @@ def use_process_flags() -> str:
     ``jax.jit`` compiles as :func:`jit` does, see :func:`process_options`) and the rollout's loop
     compiled into one kernel, which runs small batches several times faster but makes gradients
     compile several times longer, too long for tuning by gradient (:func:`jaximp.tune` warns; the
-    README's "Process flags"). A flag the user already set is left as it is. XLA reads its flags once, so
-    call this right after ``import jaximp``, before any JAX computation; ``jaximp simulate`` does.
-    They apply to every program of the process, which is why importing jaximp does not set them.
+    README's "Process flags"). A flag the user already set is left as it is. XLA reads its flags
+    once, so call this right after ``import jaximp``, before any JAX computation; ``jaximp
+    simulate`` does. They apply to every program of the process, which is why importing jaximp
+    does not set them.
 
     Returns:
       the ``XLA_FLAGS`` now set.
