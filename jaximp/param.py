@@ -107,7 +107,10 @@ class DampingRatio:
 
 @dataclasses.dataclass(frozen=True)
 class Cholesky:
-    """Full SPD K and B: ``L L^T + min I`` with L lower triangular, positive (exp) diagonal.
+    """Full SPD K and B: ``L L^T + min I`` with ``L = D U``, D a positive (exp) diagonal and U
+    unit lower triangular, its entries ``COUPLING * lower``. The unconstrained values are
+    relative (log-scales of the axes, couplings as fractions of them), so one step size suits stiff
+    and soft axes alike.
 
     Example:
       >>> chol = Cholesky()
@@ -118,6 +121,12 @@ class Cholesky:
 
     K_min: float = 1.0
     B_min: float = 0.01
+    # A step of 1 in ``lower`` moves a coupling by 0.1 of its axes' scale. On the free-space and
+    # contact tasks (42 parameters, 90 and 60 s) CMA-ES ended 3 % and 20 % lower than on
+    # absolute factors (L's entries themselves) and the gradient 6 % and 2 % lower; with a scale of
+    # 1 CMA-ES gained more on contact (27 %) but Adam's steps of the learning rate in every
+    # coupling left the gradient 3x higher on free space.
+    COUPLING = 0.1
 
     def __post_init__(self):
         if not (self.K_min > 0 and self.B_min > 0):
@@ -128,13 +137,14 @@ class Cholesky:
         M = np.asarray(M, dtype=float)
         M = np.diag(M) if M.ndim == 1 else M
         L = np.linalg.cholesky(M - minimum * np.eye(6) + 1e-12 * np.eye(6))
-        return {"log_diag": np.log(np.diag(L)), "lower": L[np.tril_indices(6, -1)]}
+        d = np.diag(L)
+        return {"log_diag": np.log(d), "lower": (L / d[:, None])[np.tril_indices(6, -1)] / Cholesky.COUPLING}
 
     @staticmethod
     def _matrix(p, minimum):
         lower = jnp.asarray(p["lower"])
-        L = jnp.zeros((6, 6), lower.dtype).at[np.tril_indices(6, -1)].set(lower)
-        L = L + jnp.diag(jnp.exp(p["log_diag"]))
+        U = jnp.eye(6, dtype=lower.dtype).at[np.tril_indices(6, -1)].set(Cholesky.COUPLING * lower)
+        L = jnp.exp(p["log_diag"])[:, None] * U
         return L @ L.T + minimum * jnp.eye(6, dtype=L.dtype)
 
     def init(self, gains: Gains) -> dict:

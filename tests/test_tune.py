@@ -168,6 +168,11 @@ def test_parameterisations_respect_bounds_and_round_trip():
     np.testing.assert_allclose(cg.K, full.K, rtol=1e-6, atol=1e-6)
     rand = c.gains(jax.tree_util.tree_map(lambda a: np.random.default_rng(2).normal(size=a.shape) * 3, c.init(full)), full.F_d)
     assert np.linalg.eigvalsh(np.asarray(rand.K)).min() >= 1.0 - 1e-6
+    # Its values are relative: a 100x stiffer K shifts the log-scales by log(10), not the couplings.
+    tiny = param.Cholesky(K_min=1e-9, B_min=1e-9)
+    soft, stiff = tiny.init(full)["K"], tiny.init(jaximp.Gains(K=100 * full.K, B=full.B))["K"]
+    np.testing.assert_allclose(stiff["lower"], soft["lower"], atol=1e-9)
+    np.testing.assert_allclose(stiff["log_diag"], soft["log_diag"] + np.log(10.0), atol=1e-9)
 
     with pytest.raises(JaximpError, match="K_bounds must be \\(low, high\\)"):
         param.Diagonal(K_bounds=(10.0, 1.0))
