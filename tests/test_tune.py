@@ -238,9 +238,11 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     simulate's run with the tuned gains, and the histories follow each generation's best."""
     sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     two = [sc, Scenario(planar, sc.reference, sc.gains, q0=Q0 + 0.02)]
-    # sigma pinned: from the default 0.5 this seed ends at the planar arm's edge of stability
-    # (K ~ 7e4), where float32 runs of the same gains differ by 3 % between programs.
-    result = tune(two, sc.gains, steps=8, population=12, seed=1, sigma=1.0)
+    # A box below the planar arm's edge of stability: in the default box the tuned K reach 2e4-1e5,
+    # where float32 runs of the same gains differed by up to 0.7 % between programs (2026-12-21,
+    # seeds 0, 1, 3, sigma 0.5, 0.7, 1.0); under K <= 1e4 by at most 2.4e-7.
+    box = param.Diagonal(K_bounds=(1.0, 1e4), B_bounds=(0.1, 1e3))
+    result = tune(two, sc.gains, steps=8, population=12, seed=1, param=box)
     assert result.method == "cmaes" and result.grad_norm_history is None
     assert result.loss_history_all.shape == (8, 12) and result.steps == 8 and result.rollouts == 8 * 12 * 2
     np.testing.assert_array_equal(result.loss_history, result.loss_history_all.min(axis=1))
@@ -258,10 +260,10 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     np.testing.assert_allclose(result.loss_history_all[0, 0], np.mean(
         [float(objective(jaximp.simulate(planar, s.reference, sc.gains, q0=s.q0, actuator=jaximp.Actuator(saturation="smooth")),
                          sc.gains.F_d)) for s in two]), rtol=1e-4)
-    box = param.Diagonal()
-    first = jaximp.tuning._scale_grid(box, sc.gains, 12)
-    _, unravel = ravel_pytree(box.init(sc.gains))
-    scales = [np.asarray(box.gains(unravel(x), sc.gains.F_d).K)[0] / 50.0 for x in first]
+    wide = param.Diagonal()
+    first = jaximp.tuning._scale_grid(wide, sc.gains, 12)
+    _, unravel = ravel_pytree(wide.init(sc.gains))
+    scales = [np.asarray(wide.gains(unravel(x), sc.gains.F_d).K)[0] / 50.0 for x in first]
     np.testing.assert_allclose(scales, [1, 0.1, 0.1, 0.1, 10, 10, 10, 1000, 1000, 1000, 1, 1], rtol=1e-4)
     assert tune(two, sc.gains, steps=1, population=12, seed=1, scale_grid=False).loss_history_all[0, 0] != result.loss_history_all[0, 0]
     # Another seed draws other candidates from the second generation on; patience stops a run
