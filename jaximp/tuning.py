@@ -428,7 +428,7 @@ def _descent_step(problem: _Problem, optimizer, starts: int):
 def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
     """:func:`_descent_step`'s program for rows sharded over ``n_dev`` devices."""
 
-    def update(th, state, scale, inputs):
+    def descent_step(th, state, scale, inputs):
         F_d, row_start, weight, row_inputs = inputs
         staged = _compile.stage_derivatives_for(len(weight) // n_dev)
 
@@ -452,7 +452,7 @@ def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
         th, state, norm, finite = jax.vmap(apply)(th, state, scale, grads)
         return th, state, loss, norm, finite
 
-    return _compile.jit(update)
+    return _compile.jit(descent_step)
 
 
 COMPILE_THREAD = "jaximp-gradient-compile"  # the name of the thread that _compiled_in_background starts
@@ -497,7 +497,10 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
         current = run.theta
         gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
         scale = run.scale * (decay(k, problem.steps, run.elapsed, compiled, problem.time_budget) if scheduled else 1.0)
-        theta, run.opt_state, loss, norm, finite = step_fn(current, run.opt_state, jnp.asarray(scale, problem.dtype), inputs)
+        # On the host, as in the first call: a sharded step's outputs sit on both devices, and
+        # passing them back in made jit compile the step again (55 s more at 128 rows).
+        host = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
+        theta, run.opt_state, loss, norm, finite = step_fn(host(current), host(run.opt_state), jnp.asarray(scale, problem.dtype), inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
         run.nonfinite += int((~finite).sum())
         # The loss returned belongs to the parameters before this update.

@@ -538,7 +538,8 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
 def test_tune_shards_starts_and_scenarios_across_devices():
     """In a process with two devices: three starts x two scenarios (six rows, three per device)
     give each start the history it gets alone on one device, three starts x one scenario (padded
-    to four rows) the history of the one-device run, and CMA-ES the one-device run's scores."""
+    to four rows) the history of the one-device run, and CMA-ES the one-device run's scores. The
+    sharded step compiles once: its outputs, passed back in, must not make jit compile it again."""
     script = textwrap.dedent(
         """
         import jax
@@ -546,6 +547,10 @@ def test_tune_shards_starts_and_scenarios_across_devices():
         import json
         import numpy as np
         import jaximp
+        compiled = []
+        jax.monitoring.register_event_duration_secs_listener(
+            lambda event, duration, **kw: compiled.append(kw.get("fun_name"))
+            if event == "/jax/core/compile/backend_compile_duration" else None)
         from test_tune import Q0, planar_reference
         from jaximp.scenario import Scenario
         planar = jaximp.load_arm("planar2")
@@ -558,6 +563,7 @@ def test_tune_shards_starts_and_scenarios_across_devices():
         opt = jaximp.optim.adam(0.05)
         runs = dict(
             sharded=jaximp.tune(scenarios, starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all[:, 2],
+            sharded_compiles=sum("descent_step" in str(name) for name in compiled),
             alone=jaximp.tune(scenarios, last, method="gradient", steps=4, devices=1, starts=1, optimizer=opt).loss_history,
             padded=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all,
             one_device=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=1, optimizer=opt).loss_history_all,
@@ -570,6 +576,7 @@ def test_tune_shards_starts_and_scenarios_across_devices():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600, cwd=Path(__file__).parent)
     assert out.returncode == 0, out.stderr[-3000:]
     runs = {k: np.array(v) for k, v in json.loads(out.stdout.split("RESULT", 1)[1]).items()}
+    assert runs["sharded_compiles"] == 1
     np.testing.assert_allclose(runs["sharded"], runs["alone"], rtol=1e-5)
     np.testing.assert_allclose(runs["padded"], runs["one_device"], rtol=1e-5)
     assert runs["padded"].shape == (4, 3) and runs["alone"][-1] < runs["alone"][0]
