@@ -146,7 +146,7 @@ def default_population(n_params: int) -> int:
     return 256 if n_params <= 24 else 64
 
 
-# The scale grid (CMA-ES's first generation; gradient descent's starts with scale_grid=True)
+# The scale grid (CMA-ES's first generation; gradient descent's starts, unless scale_grid=False)
 # scales gains0's stiffnesses by one common factor and its dampings by another, over these decades:
 # the search a user would run by hand, one batch. On the default problem of benchmarks/tuning.py a
 # 32 x 32 grid of such scales, 13 s, had scored 0.45 where CMA-ES from gains0 ended at 1.13 after
@@ -804,24 +804,27 @@ def tune(
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
         the unconstrained values (default ``GRID_SIGMA``, 0.5, from the scale grid's best;
         ``DEFAULT_SIGMA``, 1.0, from ``gains0`` with ``scale_grid=False``).
-      scale_grid: start from a grid of common scales of ``gains0`` (default: for CMA-ES):
-        ``gains0``, and ``gains0`` with every stiffness scaled by one factor and every damping by
-        another, each factor over ``10^-1 ... 10^3`` (15 x 17 settings for 256 candidates, 7 x 9
-        for 64), scored as one batch. CMA-ES's first generation is that grid, and it starts from
-        the best. Gradient descent (``scale_grid=True``) starts from the ``starts`` best distinct
-        settings, after one forward batch of :func:`default_population` candidates that costs a
-        compilation of its own: on the 5 s default move of the tuning benchmark it ended at 0.377
-        against 0.48 and 1.13 without, on the 1 s tasks it was behind at 60 s (free space 1.15
-        against 1.12; contact 14.2 against 12.8, and no step at all within 60 s on one seed).
+      scale_grid: start from a grid of common scales of ``gains0`` (default: unless ``gains0``
+        holds a batch of starts): ``gains0``, and ``gains0`` with every stiffness scaled by one
+        factor and every damping by another, each factor over ``10^-1 ... 10^3`` (15 x 17
+        settings for 256 candidates, 7 x 9 for 64), scored as one batch. CMA-ES's first
+        generation is that grid, and it starts from the best. Gradient descent starts from the
+        ``starts`` best distinct settings of a grid of :func:`default_population` candidates,
+        scored while its step compiles on a thread of its own. Against ``scale_grid=False``
+        over 60 s, two seeds (README, "Tuning benchmark"): 0.371, 0.377 against 0.677, 1.59 on
+        the 5 s default move with 12 gains; 0.120, 0.159 against 0.195, 2.74 on it with 42; 0.949,
+        0.958 against 1.070, 1.021 in free space with 42 parameters; level on contact with 42
+        (12.12, 12.12 against 11.96, 12.16).
       optimizer: ``"gradient"`` and ``"cmaes+gradient"`` only; default Adam at learning rate
         ``DEFAULT_LR`` (on the unconstrained values) with a cosine decay to 5 % over ``steps`` or over the time budget left once the
         step is compiled, whichever runs out first, after global-norm clipping at 100;
         steps that make a start's loss ``REJECT_RATIO`` times worse than its best are undone and
         its step halved either way (``TuneResult.rejected_steps``).
       starts: ``"gradient"`` and ``"cmaes+gradient"`` only, for unbatched ``gains0``: how many
-        starts run at once (default ``DEFAULT_STARTS``): ``gains0`` itself and ``starts - 1`` random perturbations of its
-        unconstrained parameters (normal, standard deviation ``START_SPREAD``, from ``seed``), or
-        with ``scale_grid`` the grid's best (cmaes+gradient: CMA-ES's best).
+        starts run at once (default ``DEFAULT_STARTS``): the scale grid's best (cmaes+gradient:
+        CMA-ES's best), or with ``scale_grid=False`` ``gains0`` itself and ``starts - 1`` random
+        perturbations of its unconstrained parameters (normal, standard deviation
+        ``START_SPREAD``, from ``seed``).
       law, actuator, law_config, dt, substeps: as in :func:`jaximp.simulate`; the default actuator
         is the smooth saturation (hard clipping has zero gradient beyond the limits).
       checkpoint, truncation: gradient only: rematerialise steps in reverse mode (memory ~ one
@@ -901,7 +904,7 @@ def tune(
             raise JaximpError(f"sigma must be a positive step size, got {sigma!r}")
     if method == "cmaes+gradient" and gains0.batch_shape:
         raise JaximpError("method='cmaes+gradient' searches around one gains0 (its gradient starts are CMA-ES's best candidates)")
-    scale_grid = method != "gradient" if scale_grid is None else scale_grid
+    scale_grid = not gains0.batch_shape if scale_grid is None else scale_grid
     if not isinstance(scale_grid, bool):
         raise JaximpError(f"scale_grid must be True or False, got {scale_grid!r}")
     if scale_grid and gains0.batch_shape:
@@ -961,7 +964,12 @@ def tune(
         rollouts = generations * population + (len(out["loss_history"]) - generations) * starts
     else:
         started = time.perf_counter()
+        step = None
         if scale_grid and not problem.resuming:
+            # The gradient step compiles on a thread of its own meanwhile (XLA's compiler uses
+            # one core, the grid's program the other).
+            template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[:1], starts, 0), q0.dtype), theta)
+            step = _compiled_in_background(problem, template, optimizer, starts)
             # The best distinct settings of the grid CMA-ES starts from (one forward batch).
             grid = _scale_grid(param, gains_np, default_population(n_params))
             loss, _, unravel = _batch_loss(problem, jax.tree_util.tree_map(lambda a: a[0], theta), len(grid))
@@ -977,8 +985,9 @@ def tune(
             more = starts - len(leaves[0])
             leaves = [np.concatenate([a, a[0] + START_SPREAD * rng.normal(size=(more,) + a.shape[1:])]) for a in leaves]
             theta = jax.tree_util.tree_unflatten(treedef, leaves)
+        step = None if step is None else step.result()  # before reading the clock: waiting for it counts
         out = _descend(problem, jax.tree_util.tree_map(lambda a: jnp.asarray(a, q0.dtype), theta), optimizer, starts,
-                       time.perf_counter() - started, scheduled)
+                       time.perf_counter() - started, scheduled, step=step)
         rollouts = len(out["loss_history"]) * starts
     winner = out.pop("winner")
     tuned = jax.tree_util.tree_map(np.asarray, param.gains(jax.tree_util.tree_map(jnp.asarray, out["params"]), F_d))

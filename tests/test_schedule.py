@@ -107,7 +107,7 @@ def test_tune_improves_a_schedule(planar, method):
     ref = planar_reference(planar, 0.2)
     sc = Scenario(planar, ref, GAINS, q0=Q0)
     vi = param.VariableImpedance(periods=len(ref), mass=MASS, alpha=ALPHA, knots=4)
-    options = {"population": 8} if method == "cmaes" else {"starts": 2}
+    options = {"population": 8} if method == "cmaes" else {"starts": 2, "scale_grid": False}
     result = tune(sc, GAINS, method=method, param=vi, steps=4, objective=Objective(position=1.0), seed=1, **options)
     assert isinstance(result.gains, GainSchedule) and result.K_history.shape == (4, 6)
     assert result.loss_history.min() < result.loss_history_all[0, 0]

@@ -206,17 +206,17 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     assert result.loss_history.min() < 0.7 * result.loss_history[0]
     assert float(metrics.rms_position_error(result.after)) < float(metrics.rms_position_error(result.before))
     assert result.K_history.shape == (15, 6) and result.nonfinite_gradients == 0
-    stalled = tune(sc, sc.gains, method="gradient", steps=30, patience=2, min_improvement=0.5)
+    stalled = tune(sc, sc.gains, method="gradient", steps=30, patience=2, min_improvement=0.5, scale_grid=False)
     assert stalled.steps < 30
     # One gains0: DEFAULT_STARTS starts in one batch, by default gains0 itself and spreads
     # around it...
     # Called again on the same problem (other steps, patience, gains0 or seed), tune traces and
     # compiles nothing: it keeps its programs.
     with compilations() as made:
-        spread = tune(sc, sc.gains, method="gradient", steps=2)
+        spread = tune(sc, sc.gains, method="gradient", steps=2, scale_grid=False)
     assert made == []
     assert spread.loss_history_all.shape == (2, jaximp.tuning.DEFAULT_STARTS)
-    assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0], rel=1e-5)
+    assert spread.loss_history_all[0, 0] == pytest.approx(tune(sc, sc.gains, method="gradient", steps=1, starts=1, scale_grid=False).loss_history[0], rel=1e-5)
     assert len(set(np.round(spread.loss_history_all[0], 4))) == jaximp.tuning.DEFAULT_STARTS
     with pytest.raises(JaximpError, match="starts must be a positive integer"):
         tune(sc, sc.gains, method="gradient", starts=0)
@@ -230,7 +230,9 @@ def test_tune_starts_from_the_scale_grids_best_settings(planar, x64):
     sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     first = tune(sc, sc.gains, method="gradient", steps=2, scale_grid=True).loss_history_all[0]
     assert first.shape == (jaximp.tuning.DEFAULT_STARTS,) and np.all(np.diff(first) >= -1e-3 * first[1:])
-    assert first[0] < tune(sc, sc.gains, method="gradient", steps=1, starts=1).loss_history[0]
+    assert first[0] < tune(sc, sc.gains, method="gradient", steps=1, starts=1, scale_grid=False).loss_history[0]
+    # It is the default for one gains0.
+    np.testing.assert_allclose(tune(sc, sc.gains, method="gradient", steps=2).loss_history_all[0], first)
 
 
 def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
@@ -346,7 +348,7 @@ def test_tune_undoes_steps_that_make_the_loss_much_worse(planar, monkeypatch):
     sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     # With a long transport delay, stiff settings track worse: a big step lands there.
     delayed = jaximp.Actuator(saturation="smooth", delay=10)
-    result = tune(sc, sc.gains, method="gradient", steps=12, optimizer=jaximp.optim.adam(3.0), actuator=delayed)
+    result = tune(sc, sc.gains, method="gradient", steps=12, optimizer=jaximp.optim.adam(3.0), actuator=delayed, scale_grid=False)
     history = result.loss_history
     assert result.rejected_steps > 0
     for k in range(1, len(history) - 1):
@@ -382,7 +384,7 @@ def test_tune_tunes_the_laws_other_gains_with_their_parameterisations(planar):
         assert (kp[2], ki[2]) != (0.05, 1.0)
     admittance = jaximp.Gains(K=gains0.K, B=gains0.B, F_d=gains0.F_d, M_d=[5.0] * 3 + [0.5] * 3)
     result = tune(sc, admittance, method="gradient", steps=8, starts=1, law="admittance", param=param.VirtualMass(),
-                  objective=objective)
+                  objective=objective, scale_grid=False)
     assert result.loss_history[-1] < result.loss_history[0] and not np.allclose(result.gains.M_d, admittance.M_d)
 
 
@@ -524,7 +526,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar):
     direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
     walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0)) for d in (0.005, 0.01)]
     scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
-    result = tune(scenarios, gains, method="gradient", steps=1, starts=1)
+    result = tune(scenarios, gains, method="gradient", steps=1, starts=1, scale_grid=False)
     objective = Objective()
     alone = []
     for sc in scenarios:
@@ -564,7 +566,8 @@ def test_tune_shards_starts_and_scenarios_across_devices():
         runs = dict(
             sharded=jaximp.tune(scenarios, starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all[:, 2],
             sharded_compiles=sum("descent_step" in str(name) for name in compiled),
-            alone=jaximp.tune(scenarios, last, method="gradient", steps=4, devices=1, starts=1, optimizer=opt).loss_history,
+            alone=jaximp.tune(scenarios, last, method="gradient", steps=4, devices=1, starts=1, optimizer=opt,
+                              scale_grid=False).loss_history,
             padded=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=2, optimizer=opt).loss_history_all,
             one_device=jaximp.tune(scenarios[:1], starts, method="gradient", steps=4, devices=1, optimizer=opt).loss_history_all,
             cma_sharded=jaximp.tune(scenarios, gains, steps=3, population=5, devices=2).loss_history_all,
