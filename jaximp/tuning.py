@@ -458,6 +458,12 @@ def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
 COMPILE_THREAD = "jaximp-gradient-compile"  # the name of the thread that _compiled_in_background starts
 
 
+def _repeated(theta0, starts: int, dtype):
+    """``starts`` copies of one candidate's parameters on a leading axis: the shapes to compile the
+    gradient step for before its starts are known."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), dtype), theta0)
+
+
 def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int) -> concurrent.futures.Future:
     """The gradient step (:func:`_descent_step`) for ``theta``'s shapes, traced and compiled on a
     thread of its own, so that other work goes on meanwhile: beside a sweep loop on this 2-core
@@ -491,15 +497,15 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
     started = time.perf_counter() - run.elapsed
     bar = problem.bar(len(run.losses))
     compiled = None  # when this call's first step returned
+    # The step's state goes in on the host, as in the first call: a sharded step's outputs sit on
+    # both devices, and passing them back in made jit compile the step again (55 s at 128 rows).
+    host = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
     for k in range(len(run.losses), problem.steps):
         if problem.done(k, run.since_best, run.elapsed):
             break
         current = run.theta
         gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
         scale = run.scale * (decay(k, problem.steps, run.elapsed, compiled, problem.time_budget) if scheduled else 1.0)
-        # On the host, as in the first call: a sharded step's outputs sit on both devices, and
-        # passing them back in made jit compile the step again (55 s more at 128 rows).
-        host = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
         theta, run.opt_state, loss, norm, finite = step_fn(host(current), host(run.opt_state), jnp.asarray(scale, problem.dtype), inputs)
         loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
         run.nonfinite += int((~finite).sum())
@@ -671,7 +677,7 @@ def _cmaes_then_gradient(problem: _Problem, theta0, population: int, sigma: floa
     it should be done by the switch (``GRADIENT_COMPILE_RATIO``); otherwise the run stays CMA-ES
     unless CMA-ES stalls. Returns :func:`_descend`'s dict over both phases (``generations``: how
     many steps were CMA-ES's)."""
-    template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), problem.dtype), theta0)
+    template = _repeated(theta0, starts, problem.dtype)
     pending = []
     # CMA-ES's generations are saved in save_to, the gradient's steps beside it; a gradient file
     # without its CMA-ES file is left from an older run.
@@ -968,8 +974,8 @@ def tune(
         if scale_grid and not problem.resuming:
             # The gradient step compiles on a thread of its own meanwhile (XLA's compiler uses
             # one core, the grid's program the other).
-            template = jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[:1], starts, 0), q0.dtype), theta)
-            step = _compiled_in_background(problem, template, optimizer, starts)
+            step = _compiled_in_background(problem, _repeated(jax.tree_util.tree_map(lambda a: a[0], theta), starts, q0.dtype),
+                                           optimizer, starts)
             # The best distinct settings of the grid CMA-ES starts from (one forward batch).
             grid = _scale_grid(param, gains_np, default_population(n_params))
             loss, _, unravel = _batch_loss(problem, jax.tree_util.tree_map(lambda a: a[0], theta), len(grid))
