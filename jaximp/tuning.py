@@ -974,11 +974,11 @@ def tune(
         if scale_grid and not problem.resuming:
             # The gradient step compiles on a thread of its own meanwhile (XLA's compiler uses
             # one core, the grid's program the other).
-            step = _compiled_in_background(problem, _repeated(jax.tree_util.tree_map(lambda a: a[0], theta), starts, q0.dtype),
-                                           optimizer, starts)
+            theta0 = jax.tree_util.tree_map(lambda a: a[0], theta)
+            step = _compiled_in_background(problem, _repeated(theta0, starts, q0.dtype), optimizer, starts)
             # The best distinct settings of the grid CMA-ES starts from (one forward batch).
             grid = _scale_grid(param, gains_np, default_population(n_params))
-            loss, _, unravel = _batch_loss(problem, jax.tree_util.tree_map(lambda a: a[0], theta), len(grid))
+            loss, _, unravel = _batch_loss(problem, theta0, len(grid))
             values = loss(grid)
             best = _best_distinct(grid, values, starts)
             theta = jax.tree_util.tree_map(lambda *a: np.stack(a), *[unravel(jnp.asarray(grid[i], q0.dtype)) for i in best])

@@ -208,8 +208,8 @@ def test_tune_reduces_loss_with_multistart_and_early_stop(planar):
     assert result.K_history.shape == (15, 6) and result.nonfinite_gradients == 0
     stalled = tune(sc, sc.gains, method="gradient", steps=30, patience=2, min_improvement=0.5, scale_grid=False)
     assert stalled.steps < 30
-    # One gains0: DEFAULT_STARTS starts in one batch, by default gains0 itself and spreads
-    # around it...
+    # One gains0: DEFAULT_STARTS starts in one batch, with scale_grid=False gains0 itself and
+    # spreads around it...
     # Called again on the same problem (other steps, patience, gains0 or seed), tune traces and
     # compiles nothing: it keeps its programs.
     with compilations() as made:
