@@ -1,7 +1,7 @@
 """`jaximp.tune`'s methods against random search, each under the same wall-clock budget
 (compilation included), on the same problems and losses, for several seeds.
 
-  python -m benchmarks.tuning [--problems default free_space ...] [--gains diagonal full schedule]
+  python -m benchmarks.tuning [--problems default free_space ...] [--gains diagonal full schedule] [--knots 16]
                               [--budget 60] [--seeds 2] [--methods cmaes gradient random]
 
 Problems, all on `Actuator.realistic` (the PUMA 560):
@@ -14,7 +14,7 @@ Parameterisations, each starting from the original's gains:
   Latin-hypercube batches of 256 in the same box;
 - ``full`` (42, SPD K and B through their Cholesky factors, `param.Cholesky`); random search by
   batches of 256 normal draws (standard deviation 0.5) around the initial factors;
-- ``schedule`` (198, K(t) and B(t) on 16 knots, `param.VariableImpedance`, stable by construction;
+- ``schedule`` (198, K(t) and B(t) on 16 knots, ``--knots`` to change that; `param.VariableImpedance`, stable by construction;
   inertia bound 1.5 x the largest task-space inertia along the first scenario's run with the
   initial gains, alpha = B0 / (2 m) per axis); random search as for ``full``, in its parameters;
 - ``contact`` (24, free-space and in-contact diagonal gains in the problem's box, blended on the
@@ -91,8 +91,9 @@ def around(p, gains0, spread=0.5):
                                                      np.float32)))
 
 
-def search_space(problem, kind):
-    """``(param, random(seed) -> BATCH settings)`` for a parameterisation."""
+def search_space(problem, kind, knots=16):
+    """``(param, random(seed) -> BATCH settings)`` for a parameterisation (``knots``: the
+    schedule's)."""
     box = problem.box
     F_d = np.tile(np.asarray(problem.gains0.F_d, float), (BATCH, 1))
     lhs = lambda seed: sampling.latin_hypercube(BATCH, box.K_bounds, box.B_bounds, seed=seed, F_d=F_d)  # noqa: E731
@@ -112,7 +113,7 @@ def search_space(problem, kind):
     q = np.asarray(run.q)
     mass = 1.5 * np.max([param.task_mass(sc.arm, qi) for qi in q[:: max(len(q) // 20, 1)]], axis=0)
     alpha = 0.5 * np.diagonal(np.asarray(problem.gains0.matrices()[1])) / mass
-    p = param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=16)
+    p = param.VariableImpedance(periods=len(sc.reference), mass=mass, alpha=alpha, knots=knots)
     return p, around(p, problem.gains0)
 
 
@@ -174,6 +175,7 @@ def main():
     parser.add_argument("--gains", nargs="+", choices=KINDS, default=["diagonal"])
     parser.add_argument("--budget", type=float, default=60.0, help="seconds per method and seed, compilation included")
     parser.add_argument("--seeds", type=int, default=2, help="runs per method: seeds 0, 1, ...")
+    parser.add_argument("--knots", type=int, default=16, help="knots of the schedule parameterisation")
     parser.add_argument("--methods", nargs="+", choices=list(LABELS), default=list(LABELS))
     args = parser.parse_args()
     path = OUT / "tuning.json"
@@ -181,7 +183,7 @@ def main():
     for name in args.problems:
         problem = Problem(name)
         for kind in args.gains:
-            space = search_space(problem, kind)
+            space = search_space(problem, kind, args.knots)
             size = ravel_pytree(space[0].init(problem.gains0))[0].size
             key = f"{name}, {kind} ({size} parameters), {args.budget:g} s"
             runs = {}
