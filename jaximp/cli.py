@@ -423,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient), or both (cmaes+gradient) (default 100)")
     tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
-                     help="gradient, cmaes+gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.5)")
+                     help="gradient, cmaes+gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.25)")
     tun.add_argument("--starts", type=int, default=None,
                      help="gradient, cmaes+gradient: starts run at once, the initial gains and random spreads around them (default 8)")
     tun.add_argument("--task", choices=TASK_NAMES, default=None,

@@ -99,10 +99,13 @@ class TuneResult:
 _MIN_ROWS_PER_DEVICE = 64
 # A step whose loss exceeds this many times the start's best is undone (see tune).
 REJECT_RATIO = 1.5
-# The default optimiser's initial learning rate: on the realistic plant (the default problem of
+# The default optimiser's initial learning rate. From gains0 (the default problem of
 # benchmarks/tuning.py) 0.05 had reached a loss of 12.6 after 60 s, 0.5 reached 1.05 in 25 steps, 1.0
-# and 2.0 overshot into unstable settings (undone, but slower).
-DEFAULT_LR = 0.5
+# and 2.0 overshot into unstable settings (undone, but slower). From the scale grid's best, closer
+# to an optimum, 0.25 against 0.5 over 60 s on eleven of the benchmark's problems (README, "Tuning
+# benchmark"): 7 % lower on contact with 12 gains (0.5's first step jumped out of the basin), 26 %
+# on the default move with 42 parameters, within 3 % either way on the other nine.
+DEFAULT_LR = 0.25
 # Default starts from one gains0, and their spread in the unconstrained parameters: on the realistic
 # plant 8 starts took 0.8 s a step against 0.7 s for one, and reached a loss of 0.67 where single
 # starts ended between 1.05 and 12 (the default problem of benchmarks/tuning.py).
@@ -776,9 +779,11 @@ def tune(
     The default is the method that measured best under equal wall-clock budgets (README,
     "Tuning benchmark", 60 s, both methods from the same scale grid): CMA-ES through batched
     rollouts, its first generation a grid of common stiffness and damping scales, ended lowest
-    on 11 of 13 problems (gradient descent ended 1.02-1.22x above it on the five with 12 gains,
-    1.04-6x on the three with 42 parameters); gradient descent was 4 % lower in free space with
-    198 variable-impedance parameters and on the collision task with contact-switched gains.
+    on 11 of 13 problems (gradient descent, at its learning rate of 0.5 then, ended 1.02-1.22x
+    above it on the five with 12 gains, 1.04-6x on the three with 42 parameters; at 0.25, its
+    default since, 0.97-1.13x and 1.0-1.6x, one run each); gradient descent was 4 % lower in free
+    space with 198 variable-impedance parameters and on the collision task with contact-switched
+    gains.
     CMA-ES also starts sooner (less to compile).
 
     Args:
