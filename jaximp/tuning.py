@@ -781,7 +781,7 @@ def tune(
     rollouts, its first generation a grid of common stiffness and damping scales, ended lowest
     on 10 of 13 problems (gradient descent, at its learning rate of 0.25, ended 1.01-1.13x above
     it on four of the five with 12 gains and 1.0-1.6x on the three with 42 parameters); gradient
-    descent was 4 % lower on the collision task with 12 gains and with contact-switched gains,
+    descent was 4-5 % lower on the collision task with 12 gains and with contact-switched gains,
     and in free space with 198 variable-impedance parameters.
     CMA-ES also starts sooner (less to compile).
 
