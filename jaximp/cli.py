@@ -186,10 +186,12 @@ def _simulate(args) -> int:
     return 1 if result.diverged else 0
 
 
-# jaximp.tasks.TASKS's names and jaximp.tuning.METHODS, here so that building the parser imports no
-# JAX (a test checks them).
+# jaximp.tasks.TASKS's names, jaximp.tuning.METHODS and the gradient's defaults (DEFAULT_LR,
+# DEFAULT_STARTS) for the help, here so that building the parser imports no JAX (a test checks them).
 TASK_NAMES = ("free_space", "contact", "collision", "payload")
 TUNE_METHODS = ("cmaes", "gradient", "cmaes+gradient")
+TUNE_LR = 0.25
+TUNE_STARTS = 8
 
 
 def _tune(args) -> int:
@@ -423,9 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--steps", type=int, default=100, help="generations (CMA-ES) or update steps (gradient), or both (cmaes+gradient) (default 100)")
     tun.add_argument("--population", type=int, default=None, help="CMA-ES: candidates per generation (default 256: the 12 gains)")
     tun.add_argument("--lr", type=float, default=None,
-                     help="gradient, cmaes+gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default 0.25)")
+                     help=f"gradient, cmaes+gradient: initial Adam learning rate on the bounded log-gains, cosine-decayed to 5%% (default {TUNE_LR:g})")
     tun.add_argument("--starts", type=int, default=None,
-                     help="gradient, cmaes+gradient: starts run at once, the initial gains and random spreads around them (default 8)")
+                     help=f"gradient, cmaes+gradient: starts run at once, the initial gains and random spreads around them (default {TUNE_STARTS})")
     tun.add_argument("--task", choices=TASK_NAMES, default=None,
                      help="tune on a task of jaximp.tasks (realistic plant, its scenarios, objective and box) and "
                           "report the loss on its held-out draws (default: the default scenario)")

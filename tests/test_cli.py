@@ -71,6 +71,7 @@ def test_tune_on_a_task_reports_its_held_out_draws(tmp_path, capsys):
     from jaximp import cli, tasks, tuning
 
     assert cli.TASK_NAMES == tuple(tasks.TASKS) and cli.TUNE_METHODS == tuning.METHODS
+    assert cli.TUNE_LR == tuning.DEFAULT_LR and cli.TUNE_STARTS == tuning.DEFAULT_STARTS
     out = tmp_path / "task"
     assert main(["tune", "--task", "payload", "--duration", "0.2", "--steps", "3", "--population", "16", "--out", str(out)]) == 0
     history = json.loads((out / "history.json").read_text())
