@@ -403,12 +403,12 @@ class _Problem:
 
 def _diagonals(gains):
     """``(K, B)`` diagonals ``(..., 6)``: of a schedule their means over the run, of contact
-    gains the free-space gains'."""
+    gains the free-space gains' (traceable: the gradient step returns them)."""
     gains = gains.free if isinstance(gains, ContactGains) else gains
-    K, B = np.asarray(gains.K), np.asarray(gains.B)
+    K, B = jnp.asarray(gains.K), jnp.asarray(gains.B)
     if isinstance(gains, GainSchedule):
         return K.mean(axis=-2), B.mean(axis=-2)
-    diagonal = lambda a: np.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
+    diagonal = lambda a: jnp.diagonal(a, axis1=-2, axis2=-1) if a.shape[-2:] == (6, 6) else a  # noqa: E731
     return diagonal(K), diagonal(B)
 
 
@@ -422,7 +422,9 @@ def _checked(gains):
 
 def _descent_step(problem: _Problem, optimizer, starts: int):
     """``(step, inputs)``: the jitted multi-start update ``step(theta, opt_state, scale, inputs) ->
-    (theta, opt_state, loss, grad norm, finite)`` (one entry per start) and its inputs."""
+    (theta, opt_state, loss, grad norm, finite, (K, B))`` (one entry per start; the loss and the
+    gains' diagonals, :func:`_diagonals`, are those of the parameters before the update) and its
+    inputs."""
     n_dev, _, row_start, weight, inputs = problem.rows(starts, _MIN_ROWS_PER_DEVICE)
     return _descent_program(problem.row_loss, optimizer, starts, n_dev), (problem.F_d, jnp.asarray(row_start), weight, inputs)
 
@@ -452,8 +454,11 @@ def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
             updates = jax.tree_util.tree_map(lambda u: scale * u, updates)
             return optim.apply_updates(th, updates), state, optim.global_norm(grads), finite
 
+        # The gains' diagonals for the histories, here rather than op by op on the host, where
+        # the first step compiled each operation of the parameterisation (1.8 s for a schedule).
+        diagonals = _diagonals(jax.vmap(lambda t: row_loss.param.gains(t, F_d))(th))
         th, state, norm, finite = jax.vmap(apply)(th, state, scale, grads)
-        return th, state, loss, norm, finite
+        return th, state, loss, norm, finite, diagonals
 
     return _compile.jit(descent_step)
 
@@ -467,19 +472,27 @@ def _repeated(theta0, starts: int, dtype):
     return jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), dtype), theta0)
 
 
-def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int) -> concurrent.futures.Future:
+def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int,
+                            traced: threading.Event | None = None) -> concurrent.futures.Future:
     """The gradient step (:func:`_descent_step`) for ``theta``'s shapes, traced and compiled on a
     thread of its own, so that other work goes on meanwhile: beside a sweep loop on this 2-core
     machine the sweeps kept their pace and the compilation took 1.5x as long (9 s of tracing, 32 s
-    in all, against 21 s alone). A run that ends first leaves the thread to finish (XLA's
-    compilation cannot be stopped; the interpreter waits for it at exit)."""
+    in all, against 21 s alone). ``traced``, if given, is set once the trace is done (or failed):
+    XLA's compilation releases Python's lock, the trace holds it. A run that ends first leaves
+    the thread to finish (XLA's compilation cannot be stopped; the interpreter waits for it at
+    exit)."""
     future = concurrent.futures.Future()
 
     def build():
         try:
             step, inputs = _descent_step(problem, optimizer, starts)
             scale = jnp.ones(starts, problem.dtype)
-            future.set_result((step.lower(theta, jax.vmap(optimizer.init)(theta), scale, inputs).compile(), inputs))
+            try:
+                lowered = step.lower(theta, jax.vmap(optimizer.init)(theta), scale, inputs)
+            finally:
+                if traced is not None:
+                    traced.set()
+            future.set_result((lowered.compile(), inputs))
         except BaseException as error:  # noqa: BLE001  (raised again by future.result())
             future.set_exception(error)
 
@@ -506,17 +519,17 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
     for k in range(len(run.losses), problem.steps):
         if problem.done(k, run.since_best, run.elapsed):
             break
-        current = run.theta
-        gains_now = jax.vmap(lambda th: problem.param.gains(th, problem.F_d))(current)
+        current = host(run.theta)
         scale = run.scale * (decay(k, problem.steps, run.elapsed, compiled, problem.time_budget) if scheduled else 1.0)
-        theta, run.opt_state, loss, norm, finite = step_fn(host(current), host(run.opt_state), jnp.asarray(scale, problem.dtype), inputs)
-        loss, norm, finite = np.asarray(loss), np.asarray(norm), np.asarray(finite)
+        theta, run.opt_state, loss, norm, finite, (K_now, B_now) = step_fn(current, host(run.opt_state), np.asarray(scale, problem.dtype), inputs)
+        theta, loss, norm, finite = host(theta), np.asarray(loss), np.asarray(norm), np.asarray(finite)
         run.nonfinite += int((~finite).sum())
         # The loss returned belongs to the parameters before this update.
         improved = loss < run.best_loss * (1 - problem.min_improvement)
         run.since_best = 0 if improved.any() else run.since_best + 1
         better = loss < run.best_loss
-        run.best_theta = jax.tree_util.tree_map(lambda b, c: jnp.where(better.reshape((-1,) + (1,) * (c.ndim - 1)), c, b), run.best_theta, current)
+        # On the host, as the bookkeeping below: each jnp operation here compiled on the first step.
+        run.best_theta = jax.tree_util.tree_map(lambda b, c: np.where(better.reshape((-1,) + (1,) * (c.ndim - 1)), c, b), run.best_theta, current)
         # A step that made the loss much worse (an unstable setting, a diverged run) is undone:
         # that start goes back to its best parameters and tries again with half the step (the
         # optimiser's state goes on, its schedule too); steps that improve grow it back, so a
@@ -524,16 +537,15 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
         bad = ~(loss <= REJECT_RATIO * run.best_loss) & np.isfinite(run.best_loss)
         if bad.any():
             run.rejected += int(bad.sum())
-            back = lambda b, c: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (c.ndim - 1)), b, c)  # noqa: E731
+            back = lambda b, c: np.where(bad.reshape((-1,) + (1,) * (c.ndim - 1)), b, c)  # noqa: E731
             theta = jax.tree_util.tree_map(back, run.best_theta, theta)
         run.theta = theta
         run.scale = np.where(bad, run.scale * 0.5, np.where(better, np.minimum(1.0, run.scale * 1.25), run.scale))
         run.best_loss = np.minimum(run.best_loss, loss)
         run.losses.append(loss)
         run.norms.append(norm)
-        K_now, B_now = _diagonals(gains_now)
-        run.Ks.append(K_now)
-        run.Bs.append(B_now)
+        run.Ks.append(np.asarray(K_now))
+        run.Bs.append(np.asarray(B_now))
         run.elapsed = time.perf_counter() - started
         compiled = run.elapsed if compiled is None else compiled
         if problem.save_to is not None and (k + 1) % problem.save_every == 0:
@@ -656,7 +668,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     leader = np.argmin(losses, axis=1)
     gen_best = candidates[np.arange(len(leader)), leader]
     gains = jax.vmap(lambda x: problem.param.gains(unravel(x), problem.F_d))(jnp.asarray(gen_best, problem.dtype))
-    K_history, B_history = _diagonals(gains)
+    K_history, B_history = map(np.asarray, _diagonals(gains))
     winner = np.unravel_index(np.argmin(losses), losses.shape)
     params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(candidates[winner], problem.dtype)))
     return dict(winner=0, params=params, loss_history=losses[np.arange(len(leader)), leader], loss_history_all=losses,
@@ -978,10 +990,14 @@ def tune(
         started = time.perf_counter()
         step = None
         if scale_grid and not problem.resuming:
-            # The gradient step compiles on a thread of its own meanwhile: its trace shares
-            # Python's lock with the grid's (contact task: 16.2 s against 11.4 s after it), its
-            # compilation does not; tracing the grid after it gave no earlier first step.
-            step = _compiled_in_background(problem, _repeated(theta0, starts, q0.dtype), optimizer, starts)
+            # The gradient step compiles on a thread of its own meanwhile, and the grid waits for
+            # its trace: the two traces share Python's lock, XLA's compilation does not. The
+            # first step then came at 27-31 s against 35-37 s with the grid traced alongside
+            # (free space, 198 schedule parameters; 29-33 s against 32-33 s with 42, 34-35 s
+            # against 35-37 s on contact with 12).
+            traced = threading.Event()
+            step = _compiled_in_background(problem, _repeated(theta0, starts, q0.dtype), optimizer, starts, traced)
+            traced.wait()
             # The best distinct settings of the grid CMA-ES starts from (one forward batch).
             grid = _scale_grid(param, gains_np, default_population(n_params))
             loss, _, unravel = _batch_loss(problem, theta0, len(grid))

@@ -305,7 +305,7 @@ def test_cmaes_then_gradient_compiles_the_gradient_only_if_it_should_be_ready_by
     monkeypatch.setattr(jaximp.tuning, "GRADIENT_COMPILE_RATIO", ratio)
     started = []
     background = jaximp.tuning._compiled_in_background
-    monkeypatch.setattr(jaximp.tuning, "_compiled_in_background", lambda *a: started.append(1) or background(*a))
+    monkeypatch.setattr(jaximp.tuning, "_compiled_in_background", lambda *a, **k: started.append(1) or background(*a, **k))
     sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     # The budget is far from spent: the steps end the run (whether a started compilation is done
     # by then depends on the machine).
