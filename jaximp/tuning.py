@@ -482,18 +482,20 @@ def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int,
     the thread to finish (XLA's compilation cannot be stopped; the interpreter waits for it at
     exit)."""
     future = concurrent.futures.Future()
+    traced = threading.Event() if traced is None else traced
 
     def build():
         try:
             step, inputs = _descent_step(problem, optimizer, starts)
             scale = jnp.ones(starts, problem.dtype)
             try:
+                # Kept by JAX for the next call with the same program (tune called again).
                 lowered = step.lower(theta, jax.vmap(optimizer.init)(theta), scale, inputs)
             finally:
-                if traced is not None:
-                    traced.set()
+                traced.set()
             future.set_result((lowered.compile(), inputs))
         except BaseException as error:  # noqa: BLE001  (raised again by future.result())
+            traced.set()  # a failure before the trace (building the step)
             future.set_exception(error)
 
     threading.Thread(target=build, name=COMPILE_THREAD).start()
