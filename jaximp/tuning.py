@@ -835,7 +835,8 @@ def tune(
         settings for 256 candidates, 7 x 9 for 64), scored as one batch. CMA-ES's first
         generation is that grid, and it starts from the best. Gradient descent starts from the
         ``starts`` best distinct settings of a grid of :func:`default_population` candidates,
-        scored while its step compiles on a thread of its own. Against ``scale_grid=False``
+        traced once its step's trace is done and scored while that step compiles on a thread
+        of its own (the two traces would share Python's lock). Against ``scale_grid=False``
         over 60 s, two seeds (README, "Tuning benchmark"): 0.371, 0.377 against 0.677, 1.59 on
         the 5 s default move with 12 gains; 0.120, 0.159 against 0.195, 2.74 on it with 42; 0.949,
         0.958 against 1.070, 1.021 in free space with 42 parameters; level on contact with 42

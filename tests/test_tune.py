@@ -5,6 +5,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import threading
 import warnings
 from pathlib import Path
 
@@ -295,6 +296,32 @@ def test_cmaes_then_gradient_refines_cmaes_best_candidates_by_gradient_descent(p
     alone = float(objective(jaximp.simulate(planar, sc.reference, result.gains, q0=Q0, actuator=jaximp.Actuator(saturation="smooth")),
                             result.gains.F_d))
     np.testing.assert_allclose(alone, result.loss_history.min(), rtol=1e-4)
+
+
+def test_gradient_from_the_grid_raises_what_building_its_step_raised(planar, monkeypatch):
+    """The grid waits for the gradient step's trace on its thread: a step that fails to build
+    (before any trace) surfaces as its error, not as a wait that never ends."""
+
+    def broken(*args):
+        raise RuntimeError("the step could not be built")
+
+    monkeypatch.setattr(jaximp.tuning, "_descent_step", broken)
+    sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    outcome = []
+    worker = threading.Thread(target=lambda: outcome.append(_raised(lambda: tune(sc, sc.gains, method="gradient", steps=2, starts=1))),
+                              daemon=True)
+    worker.start()
+    worker.join(timeout=300)
+    assert not worker.is_alive(), "tune hung on a gradient step that failed to build"
+    assert isinstance(outcome[0], RuntimeError) and "could not be built" in str(outcome[0])
+
+
+def _raised(call):
+    try:
+        call()
+    except BaseException as error:  # noqa: BLE001
+        return error
+    return None
 
 
 @pytest.mark.parametrize("ratio", [0.0, 1e9], ids=["compiles", "too_short"])
