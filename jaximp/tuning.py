@@ -833,11 +833,11 @@ def tune(
     The default is the method that measured best under equal wall-clock budgets (README,
     "Tuning benchmark", 60 s, both methods from the same scale grid): CMA-ES through batched
     rollouts, its first generation a grid of common stiffness and damping scales, ended lowest
-    on 10 of 13 problems (gradient descent, at its learning rate of 0.25, ended 1.01-1.13x above
-    it on four of the five with 12 gains and 1.0-1.6x on the three with 42 parameters); gradient
-    descent was 4-5 % lower on the collision task with 12 gains and with contact-switched gains,
-    and in free space with 198 variable-impedance parameters.
-    CMA-ES also starts sooner (less to compile).
+    on 9 of 13 problems (gradient descent, with restarts, ended 1.01-1.03x above it on four of
+    the five with 12 gains, 1.01-1.5x on the three with 42 parameters and 1.02-1.05x on two of
+    the three with 198); gradient descent was 4-6 % lower on the collision task with 12 gains,
+    on both tasks with contact-switched gains, and in free space with 198 variable-impedance
+    parameters. CMA-ES also starts sooner (less to compile).
 
     Args:
       scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
@@ -855,9 +855,9 @@ def tune(
         ``time_budget`` the gradient is compiled only if it should be ready by the switch
         (``GRADIENT_COMPILE_RATIO``); otherwise the run stays CMA-ES. Measured against the
         default (README, "Tuning benchmark"): level at 60 s, where it stayed CMA-ES on this 2-core
-        machine, and on 12 gains at 180 s; 1-2 % lower at 180 s on 42 and 198 parameters in free
-        space, where CMA-ES stalls; 1.3x and 1.08x higher on contact with 42 and 198 parameters,
-        where CMA-ES was still improving when it switched.
+        machine, and on 12 gains at 180 s; at 180 s in free space 0.3 % higher on 42 parameters
+        and 2 % lower on 198, where CMA-ES stalls; 1.12x and 1.07x higher on contact with 42 and
+        198 parameters, where CMA-ES was still improving when it switched.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
       steps: generations (CMA-ES) or update steps (gradient), or both together (cmaes+gradient).
       time_budget: stop after the step during which this many seconds of tuning had passed
