@@ -192,6 +192,8 @@ TASK_NAMES = ("free_space", "contact", "collision", "payload")
 TUNE_METHODS = ("cmaes", "gradient", "cmaes+gradient")
 TUNE_LR = 0.25
 TUNE_STARTS = 8
+# A gradient run whose first step came after this share of its time budget gets a note on why.
+GRADIENT_WAIT_SHARE = 0.5
 
 
 def _tune(args) -> int:
@@ -254,6 +256,8 @@ def _tune(args) -> int:
         "grad_norm": None if result.grad_norm_history is None else [None if np.isnan(v) else v for v in result.grad_norm_history.tolist()],
         "K": result.K_history.tolist(), "B": result.B_history.tolist(), "steps": result.steps,
         "rollouts": result.rollouts, "wall_time_s": result.wall_time, "nonfinite_gradients": result.nonfinite_gradients, "restarts": result.restarts,
+        # seconds into the run at each step (null where a resumed run's older file had none)
+        "elapsed_s": [None if np.isnan(v) else v for v in result.time_history.tolist()],
         "rms_position_error_before_m": before, "rms_position_error_after_m": after,
         "peak_torque_over_limit_after": float(np.max(np.abs(result.after.tau) / result.after.tau_limit)),
     }
@@ -271,6 +275,12 @@ def _tune(args) -> int:
     result.before.save(out / "before.npz")
     result.after.save(out / "after.npz")
     print(f"RMS position error {before * 1e3:.4g} mm -> {after * 1e3:.4g} mm in {result.steps} steps ({result.wall_time:.1f} s)")
+    first = float(result.time_history[0])
+    if args.method == "gradient" and args.time_budget and first > GRADIENT_WAIT_SHARE * args.time_budget:
+        print(f"note: the first step came after {first:.1f} s of the {args.time_budget:g} s budget, most of it tracing and "
+              "compiling the gradient step; " + ("the persistent cache now holds it, so the same command again starts sooner"
+                                                 if _cache_on(args) else "without --no-cache the same command again would start sooner")
+              + "; --method cmaes (the default) starts within seconds")
     print(f"wrote gains.json, history.json, tune_state.npz, before.npz, after.npz and 3 figures to {out}/ "
           f"(jaximp animate {out}/before.npz {out}/after.npz shows them side by side)")
     return 0
@@ -516,11 +526,19 @@ def _process_flags() -> None:
             pass
 
 
-def _warm_starts(args) -> None:
-    """JAX's persistent compilation cache, unless ``--no-cache`` or ``JAXIMP_NO_CACHE`` is set."""
+def _cache_on(args) -> bool:
+    """Whether this run uses JAX's persistent compilation cache: unless ``--no-cache`` or
+    ``JAXIMP_NO_CACHE`` is set."""
     from jaximp import compile as _compile
 
-    if not (args.no_cache or os.environ.get(_compile.CACHE_ENV)):
+    return not (args.no_cache or os.environ.get(_compile.CACHE_ENV))
+
+
+def _warm_starts(args) -> None:
+    """JAX's persistent compilation cache, where :func:`_cache_on` says so."""
+    from jaximp import compile as _compile
+
+    if _cache_on(args):
         _compile.persistent_cache()
 
 

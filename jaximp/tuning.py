@@ -72,6 +72,9 @@ class TuneResult:
       restarts: starts moved near the best start's best (gradient only: whenever the best loss
         over all starts fell by less than ``RESTART_GAIN`` over ``RESTART_AFTER`` steps).
       wall_time: seconds, compile included.
+      time_history: ``(steps,)`` seconds into the run (compilation included, a resumed run's
+        earlier time too) when each step's loss was known: the loss against time, and how long
+        the first step waited for its compilation.
 
     Example:
       >>> result = tune(sc, sc.gains, steps=100)                      # doctest: +SKIP
@@ -93,6 +96,7 @@ class TuneResult:
     nonfinite_gradients: int
     rejected_steps: int
     wall_time: float
+    time_history: np.ndarray
     restarts: int = 0
 
 
@@ -225,6 +229,7 @@ class _RunState:
     rejected: int = 0
     stalled: int = 0  # steps since the best loss over all starts last fell by RESTART_GAIN
     restarts: int = 0
+    times: list = dataclasses.field(default_factory=list)  # elapsed s at each step
 
     TREES = ("theta", "opt_state", "best_theta")
     HISTORIES = ("losses", "norms", "Ks", "Bs")
@@ -232,7 +237,8 @@ class _RunState:
     def save(self, path: Path, fp: str) -> None:
         arrays = {"best_loss": self.best_loss, "nonfinite": np.array(self.nonfinite),
                   "since_best": np.array(self.since_best), "elapsed": np.array(self.elapsed), "scale": self.scale,
-                  "rejected": np.array(self.rejected), "stalled": np.array(self.stalled), "restarts": np.array(self.restarts)}
+                  "rejected": np.array(self.rejected), "stalled": np.array(self.stalled), "restarts": np.array(self.restarts),
+                  "times": np.array(self.times, float)}
         for name in self.TREES:
             for i, leaf in enumerate(jax.tree_util.tree_leaves(getattr(self, name))):
                 arrays[f"{name}_{i}"] = np.asarray(leaf)
@@ -252,10 +258,12 @@ class _RunState:
                 raise JaximpError(f"{path} was written with another optimiser or parameterisation; resume with the same ones")
             trees[name] = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(s, jnp.result_type(leaf)) for s, leaf in zip(saved, leaves)])
         histories = {name: list(data[name]) for name in cls.HISTORIES}
+        # Files saved before the step times were kept have none: NaN for those steps.
+        times = list(data["times"]) if "times" in data else [np.nan] * len(histories["losses"])
         return cls(**trees, best_loss=data["best_loss"], **histories, nonfinite=int(data["nonfinite"]),
                    since_best=int(data["since_best"]), elapsed=float(data["elapsed"]), scale=data["scale"],
                    rejected=int(data["rejected"]), stalled=int(data.get("stalled", 0)),
-                   restarts=int(data.get("restarts", 0)))
+                   restarts=int(data.get("restarts", 0)), times=times)
 
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
@@ -576,6 +584,7 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
         run.Ks.append(np.asarray(K_now))
         run.Bs.append(np.asarray(B_now))
         run.elapsed = time.perf_counter() - started
+        run.times.append(run.elapsed)
         compiled = run.elapsed if compiled is None else compiled
         if problem.save_to is not None and (k + 1) % problem.save_every == 0:
             run.save(problem.save_to, problem.fingerprint)
@@ -591,7 +600,8 @@ def _descend(problem: _Problem, theta, optimizer, starts: int, elapsed: float, s
     return dict(winner=winner, params=jax.tree_util.tree_map(lambda a: np.asarray(a[winner]), run.best_theta),
                 loss_history=losses[:, winner], loss_history_all=losses, grad_norm_history=np.stack(run.norms)[:, winner],
                 K_history=np.stack(run.Ks)[:, winner], B_history=np.stack(run.Bs)[:, winner],
-                nonfinite_gradients=run.nonfinite, rejected_steps=run.rejected, restarts=run.restarts, wall_time=run.elapsed)
+                nonfinite_gradients=run.nonfinite, rejected_steps=run.rejected, restarts=run.restarts, wall_time=run.elapsed,
+                time_history=np.array(run.times, float))
 
 
 def _restarted(restart, run: _RunState, fresh_state, rng):
@@ -659,7 +669,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
         else:
             es.tell(list(zip(xs, ranked(values))))
 
-    xs_all, values_all, elapsed = [], [], 0.0
+    xs_all, values_all, times, elapsed = [], [], [], 0.0
     if problem.resuming:
         data = _load_state(problem.save_to, problem.fingerprint)
         # cmaes draws every candidate from its seeded generator, so asking again and telling the
@@ -671,11 +681,13 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
             xs_all.append(xs)
             values_all.append(values)
         elapsed = float(data["elapsed"])
+        # Files saved before the generations' times were kept have none: NaN for those.
+        times = list(data["times"]) if "times" in data else [np.nan] * len(values_all)
 
     def save():
         _save_state(problem.save_to, problem.fingerprint, {"candidates": np.array(xs_all).reshape(-1, population, x0.size),
                                                            "values": np.array(values_all).reshape(-1, population),
-                                                           "elapsed": np.array(elapsed)})
+                                                           "elapsed": np.array(elapsed), "times": np.array(times, float)})
 
     def track(best_loss, since_best, values):
         since_best = 0 if values.min() < best_loss * (1 - problem.min_improvement) else since_best + 1
@@ -697,6 +709,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
         xs_all.append(xs)
         values_all.append(values)
         elapsed = time.perf_counter() - started
+        times.append(elapsed)
         if problem.save_to is not None and (k + 1) % problem.save_every == 0:
             save()
         bar.set_postfix(loss=f"{values.min():.4g}", best=f"{best_loss:.4g}", refresh=False)
@@ -715,7 +728,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
     params = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(candidates[winner], problem.dtype)))
     return dict(winner=0, params=params, loss_history=losses[np.arange(len(leader)), leader], loss_history_all=losses,
                 grad_norm_history=None, K_history=K_history, B_history=B_history, nonfinite_gradients=0,
-                rejected_steps=0, wall_time=elapsed, candidates=candidates, unravel=unravel)
+                rejected_steps=0, wall_time=elapsed, time_history=np.array(times, float), candidates=candidates, unravel=unravel)
 
 
 def _best_distinct(xs, values, n: int) -> np.ndarray:
@@ -794,7 +807,7 @@ def _cmaes_then_gradient(problem: _Problem, theta0, population: int, sigma: floa
                                report=lambda step, total, best: problem.report(generations + step, problem.steps, min(best, found_best)))
     refined = _descend(rest, theta, optimizer, starts, elapsed, scheduled, seed, step=compiled().result())
     merged = {k: np.concatenate([found[k], refined[k]]) for k in
-              ("loss_history", "loss_history_all", "grad_norm_history", "K_history", "B_history")}
+              ("loss_history", "loss_history_all", "grad_norm_history", "K_history", "B_history", "time_history")}
     better = float(np.min(refined["loss_history_all"])) < found_best
     return dict(refined, **merged, winner=0, params=refined["params"] if better else found["params"], generations=generations)
 

@@ -90,6 +90,7 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert set(gains) == {"K", "B", "F_d"} and len(gains["K"]) == 6
     history = json.loads((out / "history.json").read_text())
     assert history["steps"] == 2 and len(history["loss"]) == 2 and history["method"] == "cmaes"
+    assert len(history["elapsed_s"]) == 2 and 0 < history["elapsed_s"][0] <= history["elapsed_s"][1] <= history["wall_time_s"]
     assert history["plant"] == "realistic"
     for name in ("tune_loss.png", "tune_gains.png", "tune_before_after.png"):
         assert (out / name).is_file()
@@ -98,13 +99,16 @@ def test_tune_writes_gains_history_and_figures(tmp_path, capsys):
     assert main(["tune", "--steps", "3", "--duration", "0.2", "--out", str(out), "--resume"]) == 0
     resumed = json.loads((out / "history.json").read_text())
     assert resumed["steps"] == 3 and resumed["loss"][:2] == history["loss"]
+    assert resumed["elapsed_s"][:2] == history["elapsed_s"] and resumed["elapsed_s"][2] >= history["elapsed_s"][1]
     # Gradient descent, from the CMA-ES result, stopped by a budget its first step spends; CMA-ES
     # refuses the gradient's options.
     grad_out = tmp_path / "grad"
     assert main(["tune", "--method", "gradient", "--steps", "50", "--time-budget", "1e-6", "--starts", "2", "--duration", "0.2",
                  "--plant", "ideal", "--gains", str(out / "gains.json"), "--out", str(grad_out)]) == 0
     grad_history = json.loads((grad_out / "history.json").read_text())
-    assert len(grad_history["grad_norm"]) == 1 and grad_history["plant"] == "ideal"
+    assert len(grad_history["grad_norm"]) == 1 and len(grad_history["elapsed_s"]) == 1 and grad_history["plant"] == "ideal"
+    # Its first step came after all of the budget: the note says why, and what to do.
+    assert "note: the first step came after" in capsys.readouterr().out
     assert main(["tune", "--lr", "0.1", "--out", str(grad_out)]) == 2
     assert "--lr and --starts apply to --method gradient" in capsys.readouterr().err
     # jaximp simulate reads the tuned gains.

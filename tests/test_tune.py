@@ -350,6 +350,7 @@ def test_time_budget_stops_after_the_step_that_spends_it(planar, method):
     options = {"cmaes": {"population": 4}, "gradient": {"starts": 1}, "cmaes+gradient": {"population": 4, "starts": 1}}[method]
     result = tune(sc, sc.gains, method=method, steps=50, time_budget=1e-6, **options)
     assert result.steps == 1 and len(result.loss_history) == 1 and result.after.q.shape == result.before.q.shape
+    assert result.time_history.shape == (1,) and 0 < result.time_history[0] <= result.wall_time
     with pytest.raises(JaximpError, match="time_budget must be a positive number of seconds"):
         tune(sc, sc.gains, method=method, time_budget=0.0, **options)
 
@@ -544,6 +545,9 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path,
     whole = tune(sc, sc.gains, method=method, steps=6, **options)
     np.testing.assert_array_equal(resumed.loss_history_all, whole.loss_history_all)
     np.testing.assert_array_equal(resumed.K_history, whole.K_history)
+    # The step times go on from the saved ones (the killed run's first four).
+    for result in (resumed, whole):
+        assert result.time_history.shape == (6,) and np.all(np.diff(result.time_history) >= 0)
     np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
     with pytest.raises(JaximpError, match="holds a different tuning run"):
         tune(sc, jaximp.Gains(K=[60] * 6, B=[5] * 6), method=method, steps=6, save_to=path, **options)
@@ -570,6 +574,8 @@ def test_killed_cmaes_then_gradient_run_resumes_in_the_phase_it_was_killed_in(pl
     assert steps_run == list(range(kill_after + 1, 5))
     whole = tune(sc, sc.gains, method="cmaes+gradient", steps=10, **options)
     assert whole.steps == resumed.steps == 4
+    for result in (resumed, whole):  # both phases' step times, in order
+        assert result.time_history.shape == (4,) and np.all(np.diff(result.time_history) >= 0)
     np.testing.assert_array_equal(resumed.loss_history_all, whole.loss_history_all)
     np.testing.assert_array_equal(np.asarray(resumed.gains.K), np.asarray(whole.gains.K))
     # A fresh run with the same save_to (its CMA-ES file deleted) drops the old gradient file.
