@@ -556,6 +556,21 @@ def test_killed_tuning_run_resumes_to_the_uninterrupted_result(planar, tmp_path,
         tune(sc, sc.gains, method=other, steps=6, save_to=path)
 
 
+@pytest.mark.parametrize("method", ["cmaes", "gradient"])
+def test_a_state_file_without_step_times_resumes_with_nan_for_its_steps(planar, tmp_path, method):
+    """Files saved before the step times (and, for the gradient, the restarts' counters) were kept
+    still resume: their steps' times are NaN, the new steps' are the run's."""
+    path = tmp_path / "tune.npz"
+    options = {"cmaes": {"population": 6}, "gradient": {"starts": 2}}[method]
+    sc = Scenario(planar, planar_reference(planar, 0.1), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
+    tune(sc, sc.gains, method=method, steps=2, save_to=path, **options)
+    with np.load(path) as z:
+        older = {k: z[k] for k in z.files if k not in ("times", "stalled", "restarts")}
+    np.savez(path, **older)
+    resumed = tune(sc, sc.gains, method=method, steps=3, save_to=path, **options)
+    assert resumed.steps == 3 and np.all(np.isnan(resumed.time_history[:2])) and resumed.time_history[2] > 0
+
+
 @pytest.mark.parametrize("kill_after", [1, 3], ids=["cmaes_phase", "gradient_phase"])
 def test_killed_cmaes_then_gradient_run_resumes_in_the_phase_it_was_killed_in(planar, tmp_path, kill_after):
     """A cmaes+gradient run killed (SIGKILL) after its first generation, or after its first gradient step,
