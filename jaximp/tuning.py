@@ -111,7 +111,9 @@ REJECT_RATIO = 1.5
 # and 2.0 overshot into unstable settings (undone, but slower). From the scale grid's best, closer
 # to an optimum, 0.25 against 0.5 over 60 s on eleven of the benchmark's problems (README, "Tuning
 # benchmark"): 7 % lower on contact with 12 gains (0.5's first step jumped out of the basin), 26 %
-# on the default move with 42 parameters, within 3 % either way on the other nine.
+# on the default move with 42 parameters, within 3 % either way on the other nine. 0.125 against
+# 0.25 with 42 parameters, with restarts (2026-12-23, 60 s, seeds 0 and 1, one process per run):
+# the default move 0.104, 0.079 against 0.097, 0.094; contact 12.04, 12.25 against 11.90, 11.71.
 DEFAULT_LR = 0.25
 # Default starts from one gains0, and their spread in the unconstrained parameters: on the realistic
 # plant 8 starts took 0.8 s a step against 0.7 s for one, and reached a loss of 0.67 where single
