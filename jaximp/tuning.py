@@ -204,6 +204,11 @@ def _save_state(path: Path, fp: str, arrays: dict) -> None:
     atomic_write(path, lambda f: np.savez(f, **tag, **arrays))
 
 
+def _saved_times(data: dict, steps: int) -> list:
+    """A state file's step times; NaN for each of its ``steps`` in files saved before they were kept."""
+    return list(data["times"]) if "times" in data else [np.nan] * steps
+
+
 def _load_state(path: Path, fp: str) -> dict:
     data = read_npz(path, FORMAT, FORMAT_VERSION, "tuning state")
     if str(data["fingerprint"]) != fp:
@@ -260,12 +265,10 @@ class _RunState:
                 raise JaximpError(f"{path} was written with another optimiser or parameterisation; resume with the same ones")
             trees[name] = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(s, jnp.result_type(leaf)) for s, leaf in zip(saved, leaves)])
         histories = {name: list(data[name]) for name in cls.HISTORIES}
-        # Files saved before the step times were kept have none: NaN for those steps.
-        times = list(data["times"]) if "times" in data else [np.nan] * len(histories["losses"])
         return cls(**trees, best_loss=data["best_loss"], **histories, nonfinite=int(data["nonfinite"]),
                    since_best=int(data["since_best"]), elapsed=float(data["elapsed"]), scale=data["scale"],
                    rejected=int(data["rejected"]), stalled=int(data.get("stalled", 0)),
-                   restarts=int(data.get("restarts", 0)), times=times)
+                   restarts=int(data.get("restarts", 0)), times=_saved_times(data, len(histories["losses"])))
 
 
 def _stack_scenarios(scenarios: Sequence[Scenario], dt):
@@ -683,8 +686,7 @@ def _evolve(problem: _Problem, theta0, population: int, sigma: float, seed: int,
             xs_all.append(xs)
             values_all.append(values)
         elapsed = float(data["elapsed"])
-        # Files saved before the generations' times were kept have none: NaN for those.
-        times = list(data["times"]) if "times" in data else [np.nan] * len(values_all)
+        times = _saved_times(data, len(values_all))
 
     def save():
         _save_state(problem.save_to, problem.fingerprint, {"candidates": np.array(xs_all).reshape(-1, population, x0.size),
