@@ -15,6 +15,7 @@ import concurrent.futures
 import dataclasses
 import functools
 import math
+import os
 import sys
 import threading
 import time
@@ -155,6 +156,12 @@ GRADIENT_SWITCH = 0.5
 # otherwise it stays CMA-ES, whose generations the compilation would slow (0.55-0.7x as many,
 # when it never finished).
 GRADIENT_COMPILE_RATIO = 4.5
+# Beside CMA-ES the gradient step traces and compiles at this nice value (the lowest priority),
+# so that CMA-ES's rollouts keep the cores. method="cmaes+gradient", one seed each, at 19 against
+# the default 0, back to back (2026-12-23): free space, 198 parameters, 120 s: CMA-ES's best at
+# 60 s 1.673 against 1.709, final 1.557 against 1.552; the collision task, 42 parameters, 180 s:
+# 45.16 against 46.88 at 60 s, 502 against 444 generations and steps, final 42.45 against 42.76.
+COMPILE_NICE = 19
 
 
 def default_population(n_params: int) -> int:
@@ -501,19 +508,32 @@ def _repeated(theta0, starts: int, dtype):
     return jax.tree_util.tree_map(lambda a: jnp.asarray(np.repeat(np.asarray(a)[None], starts, 0), dtype), theta0)
 
 
+def _lower_priority():
+    """Give the calling thread the lowest CPU priority (``COMPILE_NICE``), where a thread has its
+    own (Linux); elsewhere leave it."""
+    if sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), COMPILE_NICE)
+        except OSError:
+            pass
+
+
 def _compiled_in_background(problem: _Problem, theta, optimizer, starts: int,
-                            traced: threading.Event | None = None) -> concurrent.futures.Future:
+                            traced: threading.Event | None = None, yielding: bool = False) -> concurrent.futures.Future:
     """The gradient step (:func:`_descent_step`) for ``theta``'s shapes, traced and compiled on a
     thread of its own, so that other work goes on meanwhile: beside a sweep loop on this 2-core
     machine the sweeps kept their pace and the compilation took 1.5x as long (9 s of tracing, 32 s
     in all, against 21 s alone). ``traced``, if given, is set once the trace is done (or failed):
     XLA's compilation releases Python's lock, the trace holds it. A run that ends first leaves
     the thread to finish (XLA's compilation cannot be stopped; the interpreter waits for it at
-    exit)."""
+    exit). ``yielding``: trace and compile at the lowest CPU priority (:func:`_lower_priority`),
+    so that the work beside it keeps its pace."""
     future = concurrent.futures.Future()
     traced = threading.Event() if traced is None else traced
 
     def build():
+        if yielding:
+            _lower_priority()
         try:
             step, inputs = _descent_step(problem, optimizer, starts)
             scale = jnp.ones(starts, problem.dtype)
@@ -766,7 +786,7 @@ def _cmaes_then_gradient(problem: _Problem, theta0, population: int, sigma: floa
         # Started after the first generation, so that CMA-ES's own compilation (and its first
         # result) does not share the machine with it.
         if not pending:
-            pending.append(_compiled_in_background(problem, template, optimizer, starts))
+            pending.append(_compiled_in_background(problem, template, optimizer, starts, yielding=True))
         return pending[0]
 
     def worth_compiling(elapsed):

@@ -1,6 +1,7 @@
 """Gradients through the rollout against finite differences (float64), parameterisations, and tune."""
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -278,12 +279,23 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
 
 
-def test_cmaes_then_gradient_refines_cmaes_best_candidates_by_gradient_descent(planar):
+def test_cmaes_then_gradient_refines_cmaes_best_candidates_by_gradient_descent(planar, monkeypatch):
     """method="cmaes+gradient": CMA-ES generations, then gradient steps from CMA-ES's best distinct
-    candidates. Patience ends each phase after two steps (no improvement by half), so the switch
-    does not depend on when the gradient program finished compiling."""
+    candidates, the gradient compiled beside CMA-ES at the lowest priority. Patience ends each
+    phase after two steps (no improvement by half), so the switch does not depend on when the
+    gradient program finished compiling."""
+    lowered, lower = [], jaximp.tuning._lower_priority
+
+    def recorded():
+        lower()
+        lowered.append((threading.current_thread().name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+
+    monkeypatch.setattr(jaximp.tuning, "_lower_priority", recorded)
     sc = Scenario(planar, planar_reference(planar, 0.2), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     result = tune(sc, sc.gains, method="cmaes+gradient", steps=10, population=6, starts=3, patience=1, min_improvement=0.5, seed=1)
+    assert [name for name, _ in lowered] == [jaximp.tuning.COMPILE_THREAD]
+    if sys.platform.startswith("linux"):
+        assert lowered[0][1] == jaximp.tuning.COMPILE_NICE
     assert result.method == "cmaes+gradient" and result.steps == 4 and result.rollouts == 2 * 6 + 2 * 3
     assert result.loss_history_all.shape == (4, 3) and result.K_history.shape == (4, 6)
     assert np.all(np.isnan(result.grad_norm_history[:2])) and np.all(np.isfinite(result.grad_norm_history[2:]))
