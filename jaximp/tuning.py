@@ -886,15 +886,16 @@ def tune(
         values, each generation of ``population`` candidates one batch of rollouts, no
         derivatives; ``"gradient"``: multi-start gradient descent through the rollout;
         ``"cmaes+gradient"``: CMA-ES from the scale grid while the gradient step compiles on another
-        thread, then, from half the steps or budget on, gradient descent from the ``starts`` best
+        thread (at the lowest CPU priority, ``COMPILE_NICE``), then, from half the steps or budget on, gradient descent from the ``starts`` best
         distinct candidates CMA-ES scored (its other options as for each; ``save_to`` keeps the
         gradient's steps in a second file beside it, ``<name>.gradient.npz``). With a
         ``time_budget`` the gradient is compiled only if it should be ready by the switch
         (``GRADIENT_COMPILE_RATIO``); otherwise the run stays CMA-ES. Measured against the
         default (README, "Tuning benchmark"): level at 60 s, where it stayed CMA-ES on this 2-core
         machine, and on 12 gains at 180 s; at 180 s in free space 0.3 % higher on 42 parameters
-        and 2 % lower on 198, where CMA-ES stalls; 1.12x and 1.07x higher on contact with 42 and
-        198 parameters, where CMA-ES was still improving when it switched.
+        and 1.5 % lower on 198, where CMA-ES stalls (the gradient alone: 2.2 % lower); 1.10x and
+        1.07x higher on contact with 42 and 198 parameters, where CMA-ES was still improving when
+        it switched, and 1.05x on the collision task with 42.
       objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
       steps: generations (CMA-ES) or update steps (gradient), or both together (cmaes+gradient).
       time_budget: stop after the step during which this many seconds of tuning had passed
