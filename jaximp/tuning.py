@@ -886,9 +886,10 @@ def tune(
         values, each generation of ``population`` candidates one batch of rollouts, no
         derivatives; ``"gradient"``: multi-start gradient descent through the rollout;
         ``"cmaes+gradient"``: CMA-ES from the scale grid while the gradient step compiles on another
-        thread (at the lowest CPU priority, ``COMPILE_NICE``), then, from half the steps or budget on, gradient descent from the ``starts`` best
-        distinct candidates CMA-ES scored (its other options as for each; ``save_to`` keeps the
-        gradient's steps in a second file beside it, ``<name>.gradient.npz``). With a
+        thread (at the lowest CPU priority, ``COMPILE_NICE``), then, from half the steps or budget
+        on, gradient descent from the ``starts`` best distinct candidates CMA-ES scored (its other
+        options as for each; ``save_to`` keeps the gradient's steps in a second file beside it,
+        ``<name>.gradient.npz``). With a
         ``time_budget`` the gradient is compiled only if it should be ready by the switch
         (``GRADIENT_COMPILE_RATIO``); otherwise the run stays CMA-ES. Measured against the
         default (README, "Tuning benchmark"): level at 60 s, where it stayed CMA-ES on this 2-core
