@@ -25,10 +25,11 @@ Methods: `jaximp.tune` with its defaults (CMA-ES), `jaximp.tune(method="gradient
 jaximp's batched rollouts (`tune`'s rows; random search through `jaximp.evaluate`).
 
 Prints, per problem and parameterisation, the median over seeds of the best loss at a quarter,
-half and all of the budget, and per seed when each method reached the best loss of the
-derivative-free ones. Writes benchmarks/results/tuning.json (best loss against elapsed time, per
-problem, parameterisation, budget, method and seed; a rerun replaces only what it ran) and
-tuning.png.
+half and all of the budget, per seed when each method reached the best loss of the
+derivative-free ones, and (on the tasks) the loss of each run's final gains on HELD_OUT draws it
+was not tuned on, scored after the run, outside its budget. Writes benchmarks/results/tuning.json
+(best loss against elapsed time and the held-out loss, per problem, parameterisation, budget,
+method and seed; a rerun replaces only what it ran) and tuning.png.
 """
 
 import argparse
@@ -54,6 +55,7 @@ DERIVATIVE_FREE = ("cmaes", "random")
 LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient")', "cmaes+gradient": 'tune(method="cmaes+gradient")',
           "random": "random search"}
 KINDS = ("diagonal", "full", "schedule", "contact")
+HELD_OUT = 16  # a task's held-out draws (its training draws are the same whatever their number)
 
 
 class Problem:
@@ -63,18 +65,24 @@ class Problem:
         self.name = name
         if name == "default":
             sc = scenario.default()
-            self.scenarios, self.gains0 = [sc], sc.gains
+            self.scenarios, self.gains0, self.held_out = [sc], sc.gains, None
             self.objective = Objective(position=1.0, orientation=1.0, torque_limit=10.0)
             self.actuator = Actuator.realistic(sc.arm)
             self.box = param.Diagonal(K_bounds=(1.0, 1e5), B_bounds=(0.01, 1e4))
         else:
-            task = tasks.TASKS[name](draws=4, held_out=1)
-            self.scenarios, self.gains0 = list(task.train), task.gains
+            task = tasks.TASKS[name](draws=4, held_out=HELD_OUT)
+            self.scenarios, self.gains0, self.held_out = list(task.train), task.gains, list(task.held_out)
             self.objective, self.actuator, self.box = task.objective, task.actuator, task.param
 
     def loss(self, gains):
         """Mean loss over the scenarios of each of a batch of constant gains, ``(G,)``."""
         return jaximp.evaluate(self.scenarios, gains, objective=self.objective, actuator=self.actuator).mean(axis=1)
+
+    def held_out_loss(self, gains):
+        """Mean loss of one setting over the held-out draws; None for the default move, which has none."""
+        if self.held_out is None:
+            return None
+        return float(jaximp.evaluate(self.held_out, gains, objective=self.objective, actuator=self.actuator).mean())
 
 
 def settings(batch):
@@ -118,28 +126,35 @@ def search_space(problem, kind, knots=16):
 
 
 def run_tune(problem, space, budget, seed, method):
+    """``(curve, gains)``: the best loss against elapsed time ``[(s, loss), ...]`` and the gains found."""
     curve, start = [], time.perf_counter()
 
     def progress(step, steps, best):
         curve.append((time.perf_counter() - start, float(best)))
 
-    jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
+    result = jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
                 time_budget=budget, actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
     # A cmaes+gradient run that ended before its gradient program compiled leaves that compilation
     # running: let it finish before the next run starts its clock.
     for thread in threading.enumerate():
         if thread.name == jaximp.tuning.COMPILE_THREAD:
             thread.join()
-    return curve
+    return curve, result.gains
 
 
 def run_random(problem, space, budget, seed):
+    """As :func:`run_tune`, for random search."""
     curve, start, best, seed = [], time.perf_counter(), np.inf, 1000 * seed
     while time.perf_counter() - start < budget:
-        best = min(best, float(np.min(problem.loss(space[1](seed)))))
+        batch = space[1](seed)
+        losses = problem.loss(batch)
+        if np.min(losses) < best:
+            i = int(np.argmin(losses))
+            # A batch is a list of settings or one batched Gains (Latin hypercubes).
+            best, gains = float(losses[i]), batch[i] if isinstance(batch, list) else jax.tree_util.tree_map(lambda a: a[i], batch)
         curve.append((time.perf_counter() - start, best))
         seed += 1
-    return curve
+    return curve, gains
 
 
 def best_at(curve, t):
@@ -151,9 +166,9 @@ def reached(curve, target):
     return next((s for s, b in curve if b <= target), None)
 
 
-def report(key, budget, runs):
+def report(key, budget, runs, held_out):
     """Print one problem's table: median best loss by elapsed time, then per seed who reached the
-    derivative-free methods' best loss when."""
+    derivative-free methods' best loss when, then the held-out losses (``{method: [per seed]}``)."""
     marks = [budget / 4, budget / 2, budget]
     print(f"\n{key} (budget {budget:g} s); median over seeds of the best loss at " + ", ".join(f"{t:g} s" for t in marks))
     for method, curves in runs.items():
@@ -167,6 +182,8 @@ def report(key, budget, runs):
         times = {m: reached(c[seed], target) for m, c in runs.items()}
         print(f"  seed {seed}: best derivative-free loss {target:.4g}, reached after "
               + ", ".join(f"{m} {'never' if t is None else f'{t:.1f} s'}" for m, t in times.items()))
+    for method, losses in held_out.items():
+        print(f"  held out ({HELD_OUT} draws), {LABELS[method]}: " + ", ".join(f"{v:.4g}" for v in losses))
 
 
 def main():
@@ -186,15 +203,20 @@ def main():
             space = search_space(problem, kind, args.knots)
             size = ravel_pytree(space[0].init(problem.gains0))[0].size
             key = f"{name}, {kind} ({size} parameters), {args.budget:g} s"
-            runs = {}
+            runs, held_out = {}, {}
             for method in args.methods:
-                runs[method] = []
+                runs[method], held_out[method] = [], []
                 for seed in range(args.seeds):
                     jax.clear_caches()  # every run pays its own compilation, as a fresh process would
-                    runs[method].append(run_random(problem, space, args.budget, seed) if method == "random" else
-                                        run_tune(problem, space, args.budget, seed, method))
-            saved[key] = {"budget_s": args.budget, "runs": {**saved.get(key, {}).get("runs", {}), **runs}}
-            report(key, args.budget, saved[key]["runs"])
+                    curve, gains = (run_random(problem, space, args.budget, seed) if method == "random" else
+                                    run_tune(problem, space, args.budget, seed, method))
+                    runs[method].append(curve)
+                    held_out[method].append(problem.held_out_loss(gains))
+            old = saved.get(key, {})
+            # A method rerun replaces its held-out losses; one not rerun keeps them (if it had any).
+            held_out = {**old.get("held_out", {}), **held_out} if problem.held_out is not None else {}
+            saved[key] = {"budget_s": args.budget, "runs": {**old.get("runs", {}), **runs}, "held_out": held_out}
+            report(key, args.budget, saved[key]["runs"], held_out)
             OUT.mkdir(exist_ok=True)
             path.write_text(json.dumps(saved, indent=1) + "\n")
     plot(saved, OUT / "tuning.png")
