@@ -870,11 +870,12 @@ def tune(
     The default is the method that measured best under equal wall-clock budgets (README,
     "Tuning benchmark", 60 s, both methods from the same scale grid): CMA-ES through batched
     rollouts, its first generation a grid of common stiffness and damping scales, ended lowest
-    on 9 of 13 problems (gradient descent, with restarts, ended 1.01-1.03x above it on four of
-    the five with 12 gains, 1.01-1.5x on the three with 42 parameters and 1.02-1.05x on two of
-    the three with 198); gradient descent was 4-6 % lower on the collision task with 12 gains,
-    on both tasks with contact-switched gains, and in free space with 198 variable-impedance
-    parameters. CMA-ES also starts sooner (less to compile).
+    on 10 of 13 problems (gradient descent, with restarts, ended 1.01-1.05x above it on four of
+    the five with 12 gains, 1.02-1.5x on the three with 42 parameters and 1.02-1.08x on two of
+    the three with 198); gradient descent was 3-4 % lower on the collision task with 12 and with
+    contact-switched gains and in free space with 198 variable-impedance parameters, and its
+    gains scored 10-15 % lower than CMA-ES's on held-out collision draws. CMA-ES also starts
+    sooner (less to compile).
 
     Args:
       scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
