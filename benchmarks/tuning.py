@@ -74,15 +74,15 @@ class Problem:
             self.scenarios, self.gains0, self.held_out = list(task.train), task.gains, list(task.held_out)
             self.objective, self.actuator, self.box = task.objective, task.actuator, task.param
 
-    def loss(self, gains):
-        """Mean loss over the scenarios of each of a batch of constant gains, ``(G,)``."""
-        return jaximp.evaluate(self.scenarios, gains, objective=self.objective, actuator=self.actuator).mean(axis=1)
+    def loss(self, gains, scenarios=None):
+        """Mean loss over the scenarios (the training ones unless given) of each of a batch of
+        constant gains, ``(G,)``, or of one setting, a float."""
+        losses = jaximp.evaluate(scenarios or self.scenarios, gains, objective=self.objective, actuator=self.actuator)
+        return losses.mean(axis=-1) if losses.ndim > 1 else float(losses.mean())
 
     def held_out_loss(self, gains):
         """Mean loss of one setting over the held-out draws; None for the default move, which has none."""
-        if self.held_out is None:
-            return None
-        return float(jaximp.evaluate(self.held_out, gains, objective=self.objective, actuator=self.actuator).mean())
+        return None if self.held_out is None else self.loss(gains, self.held_out)
 
 
 def settings(batch):
@@ -133,7 +133,7 @@ def run_tune(problem, space, budget, seed, method):
         curve.append((time.perf_counter() - start, float(best)))
 
     result = jaximp.tune(problem.scenarios, problem.gains0, method=method, objective=problem.objective, steps=100_000,
-                time_budget=budget, actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
+                         time_budget=budget, actuator=problem.actuator, param=space[0], seed=seed, progress=progress)
     # A cmaes+gradient run that ended before its gradient program compiled leaves that compilation
     # running: let it finish before the next run starts its clock.
     for thread in threading.enumerate():
@@ -144,7 +144,7 @@ def run_tune(problem, space, budget, seed, method):
 
 def run_random(problem, space, budget, seed):
     """As :func:`run_tune`, for random search."""
-    curve, start, best, seed = [], time.perf_counter(), np.inf, 1000 * seed
+    curve, start, best, gains, seed = [], time.perf_counter(), np.inf, None, 1000 * seed
     while time.perf_counter() - start < budget:
         batch = space[1](seed)
         losses = problem.loss(batch)
