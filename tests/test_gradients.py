@@ -87,6 +87,50 @@ def test_compiled_gradient_computes_the_chain_once_per_pass():
     assert len(re.findall(r" conditional\(", hlo)) >= 3 * (arm.mj_model.nbody - 1)
 
 
+DATA = os.path.join(os.path.dirname(__file__), "data")
+
+
+@pytest.mark.parametrize("name", ["puma560", "panda7_like", "puma560 with payload", "planar2"])
+def test_chain_derivative_by_kinematics_matches_differentiating_its_operations(name, x64):
+    """The serial chain's analytical tangent (:mod:`jaximp.engines.chain_tangent`) against JAX's
+    derivative of the chain's own operations, for every output the law and the step use (and the
+    residuals the tangent keeps), at a random state along a random direction; with a body without
+    a joint at the tip (the payload) and a seven-joint arm from a model file."""
+    from jaximp.engines.chain import ChainEngine
+    from jaximp.observation import Needs
+
+    arm = (jaximp.load_arm(os.path.join(DATA, name + ".xml")) if name.endswith("_like") else
+           jaximp.with_payload(jaximp.load_arm("puma560"), 2.0, com=(0.0, 0.01, 0.05)) if "payload" in name else jaximp.load_arm(name))
+    engine = ChainEngine(arm, 1e-3)
+    needs = Needs(minv_jt=True, jdot_dq=True, gravity=True)
+    rng = np.random.default_rng(3)
+    q, dq, tq, tdq = (jnp.asarray(rng.normal(size=arm.nv)) for _ in range(4))
+    out, expected = jax.jvp(lambda q, dq: engine._observed(needs, q, dq, None), (q, dq), (tq, tdq))
+    for staged in (False, True):
+        with jaximp.compile.staged_derivatives(staged):
+            got = engine._tangent((q, dq, jnp.asarray(True)), (tq, tdq, 0.0), out)
+        paths, tree = jax.tree_util.tree_flatten_with_path(expected)
+        assert jax.tree_util.tree_structure(got) == tree
+        for (path, want), have in zip(paths, jax.tree_util.tree_leaves(got)):
+            np.testing.assert_allclose(have, want, rtol=1e-9, atol=1e-9 * (1 + float(np.max(np.abs(want)))),
+                                       err_msg=jax.tree_util.keystr(path))
+
+    # Reverse mode through observe (JAX's transpose of that tangent) against the operations' own.
+    def pulled(eng):
+        def f(q, dq):
+            obs, work = eng.observe((q, dq), needs)
+            return (obs.position, obs.rotation, obs.jacobian, obs.twist, obs.bias, obs.gravity, obs.minv_jt, obs.jdot_dq,
+                    jnp.stack([jnp.stack([jnp.asarray(x) for x in row]) for row in work[0]]))
+        y, vjp = jax.vjp(f, q, dq)
+        cot = jax.tree_util.tree_map(lambda x: jnp.asarray(np.random.default_rng(4).normal(size=x.shape)), y)
+        return vjp(cot)
+
+    traced_mass = dataclasses.replace(engine, masses={arm.mj_model.body(arm.ee_body_id).name: jnp.asarray(
+        float(arm.mj_model.body_mass[arm.ee_body_id]))})  # a traced mass: the operations are differentiated
+    for have, want in zip(pulled(engine), pulled(traced_mass)):
+        np.testing.assert_allclose(have, want, rtol=1e-9, atol=1e-9)
+
+
 def planar_problem():
     """A 20-step move of the planar arm: ``(loss(K), K)`` in float32, for the process-flags test."""
     arm = jaximp.load_arm("planar2")

@@ -6,7 +6,8 @@ bodies for the mass matrix (plus armature) back from the tip, an unrolled Choles
 and MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unrolled over the
 bodies at trace time and written on scalars, so under ``vmap`` every operation is elementwise over
 the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
-computes it once. A wall adds its contact (with or without friction), solved exactly by
+computes it once. The chain's derivative is not that of its operations but the rigid-body one of
+:mod:`jaximp.engines.chain_tangent` (with masses or a payload centre traced, the operations'). A wall adds its contact (with or without friction), solved exactly by
 :mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as Menagerie's FR3
 ships with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`, together with the
 wall's contact rows when there are both.
@@ -24,58 +25,12 @@ import numpy as np
 from jaximp import linalg
 from jaximp.arm import PAYLOAD_BODY, Arm, payload_body_id
 from jaximp.errors import JaximpError
-from jaximp.linalg import minus, mul, total
-from jaximp.engines import friction
+from jaximp.linalg import is_constant, minus, mul, total
+from jaximp.engines import chain_tangent, friction, vectors
+from jaximp.engines.vectors import add, cross, dot, mm, mv, rirt, scale, sub
 from jaximp.engines.contact import PlaneContact, row_forces
 from jaximp.observation import Needs, Observation
 from jaximp.staging import spd_factor, spd_solve, staged, stager
-
-
-# Small linear algebra on tuples of scalars: under vmap each scalar is a (B,) vector, so every
-# operation is elementwise (no batched tiny matmuls, gathers or scatters). The model's constants
-# are Python floats, folded at trace time by :mod:`jaximp.linalg`'s scalar helpers.
-
-
-def _mv(M, v):
-    return tuple(total(*(mul(M[i][k], v[k]) for k in range(3))) for i in range(3))
-
-
-def _mm(A, B):
-    return tuple(tuple(total(*(mul(A[i][k], B[k][j]) for k in range(3))) for j in range(3)) for i in range(3))
-
-
-def _rirt(R, inertia):
-    """``R I R^T`` for a constant symmetric ``I``: six products, the rest by symmetry."""
-    RI = _mm(R, inertia)
-    out = [[None] * 3 for _ in range(3)]
-    for i in range(3):
-        for j in range(i, 3):
-            out[i][j] = out[j][i] = total(*(mul(RI[i][k], R[j][k]) for k in range(3)))
-    return tuple(tuple(row) for row in out)
-
-
-def _add(a, b):
-    return tuple(total(x, y) for x, y in zip(a, b))
-
-
-def _sub(a, b):
-    return tuple(minus(x, y) for x, y in zip(a, b))
-
-
-def _scale(a, s):
-    return tuple(mul(x, s) for x in a)
-
-
-def _cross(a, b):
-    return (
-        minus(mul(a[1], b[2]), mul(a[2], b[1])),
-        minus(mul(a[2], b[0]), mul(a[0], b[2])),
-        minus(mul(a[0], b[1]), mul(a[1], b[0])),
-    )
-
-
-def _dot(a, b):
-    return total(*(mul(x, y) for x, y in zip(a, b)))
 
 
 def _stack(xs, dtype):
@@ -236,26 +191,26 @@ class ChainEngine:
         reference point), COM, world inertia, angular velocity w, bias angular acceleration dw and
         bias acceleration of o."""
         R, p, w, dw = parent["R"], parent["p"], parent["w"], parent["dw"]
-        R_pre = _mm(R, body["rot"])
-        p_pre = _add(p, _mv(R, body["pos"]))
+        R_pre = mm(R, body["rot"])
+        p_pre = add(p, mv(R, body["pos"]))
         if not joint:
             axis, o, R_b, p_b = None, p_pre, R_pre, p_pre
         else:
             cos, sin, dqk = joint
-            axis = _mv(R_pre, body["axis"])
-            o = _add(p_pre, _mv(R_pre, body["jpos"]))
+            axis = mv(R_pre, body["axis"])
+            o = add(p_pre, mv(R_pre, body["jpos"]))
             Rj = _axis_rotation(body["axis"], cos, sin)
-            R_b = _mm(R_pre, Rj)
-            p_b = _add(p_pre, _mv(R_pre, _sub(body["jpos"], _mv(Rj, body["jpos"]))))
+            R_b = mm(R_pre, Rj)
+            p_b = add(p_pre, mv(R_pre, sub(body["jpos"], mv(Rj, body["jpos"]))))
         # Acceleration of the new reference point, carried rigidly by the parent's motion.
-        r = _sub(o, parent["o"])
-        acc = _add(parent["acc"], _add(_cross(dw, r), _cross(w, _cross(w, r))))
+        r = sub(o, parent["o"])
+        acc = add(parent["acc"], add(cross(dw, r), cross(w, cross(w, r))))
         if joint:
-            spin = _scale(axis, dqk)
-            dw = _add(dw, _cross(w, spin))
-            w = _add(w, spin)
-        com = _add(p_b, _mv(R_b, body["ipos"]))
-        inertia = _rirt(R_b, body["inertia"])
+            spin = scale(axis, dqk)
+            dw = add(dw, cross(w, spin))
+            w = add(w, spin)
+        com = add(p_b, mv(R_b, body["ipos"]))
+        inertia = rirt(R_b, body["inertia"])
         return dict(R=R_b, p=p_b, o=o, axis=axis, com=com, inertia=inertia, w=w, dw=dw, acc=acc)
 
     def _forward(self, q, dq, token):
@@ -294,8 +249,8 @@ class ChainEngine:
             site_rot = np.empty(9)
             mujoco.mju_quat2Mat(site_rot, m.site_quat[self.arm.ee_site_id])
             # Offset from the template's centre (the site), in the payload body's (= ee body's) axes.
-            offset = _mv(_const33(site_rot), tuple(self.payload_com[i] for i in range(3)))
-            state = dict(state, com=_add(state["com"], _mv(state["R"], offset)))
+            offset = mv(_const33(site_rot), tuple(self.payload_com[i] for i in range(3)))
+            state = dict(state, com=add(state["com"], mv(state["R"], offset)))
         return state, mass
 
     def _backward_body(self, gravity, b, child, o_child):
@@ -305,16 +260,16 @@ class ChainEngine:
         origin, P) of that subtree moving at unit speed of its own joint: column terms of the
         mass matrix."""
         o, com, inertia, mass = b["o"], b["com"], b["inertia"], b["mass"]
-        rc = _sub(com, o)
-        fb = _scale(self._point_acc(b, com), mass)
-        nb = _add(_mv(inertia, b["dw"]), _cross(b["w"], _mv(inertia, b["w"])))
-        F = _add(fb, child["F"])
-        N = _add(_add(nb, _cross(rc, fb)), child["N"])
+        rc = sub(com, o)
+        fb = scale(self._point_acc(b, com), mass)
+        nb = add(mv(inertia, b["dw"]), cross(b["w"], mv(inertia, b["w"])))
+        F = add(fb, child["F"])
+        N = add(add(nb, cross(rc, fb)), child["N"])
         if o_child is not None:
-            N = _add(N, _cross(_sub(o_child, o), child["F"]))
+            N = add(N, cross(sub(o_child, o), child["F"]))
         m = total(child["m"], mass)
-        h = _add(child["h"], _scale(com, mass))
-        cc = _dot(com, com)
+        h = add(child["h"], scale(com, mass))
+        cc = dot(com, com)
         J = [[None] * 3 for _ in range(3)]
         for i in range(3):
             for j in range(i, 3):
@@ -323,11 +278,11 @@ class ChainEngine:
         out = dict(F=F, N=N, m=m, h=h, J=J)
         axis = b["axis"]
         if axis is not None:
-            v0 = _cross(o, axis)  # the joint's twist at the origin: (axis, o x axis)
-            out.update(bias=_dot(axis, N), L=_add(_mv(J, axis), _cross(h, v0)), P=_add(_scale(v0, m), _cross(axis, h)))
+            v0 = cross(o, axis)  # the joint's twist at the origin: (axis, o x axis)
+            out.update(bias=dot(axis, N), L=add(mv(J, axis), cross(h, v0)), P=add(scale(v0, m), cross(axis, h)))
             if gravity:
                 up = tuple(-float(g) for g in self.arm.mj_model.opt.gravity)
-                out["gravity"] = _dot(axis, _cross(_sub(h, _scale(o, m)), up))
+                out["gravity"] = dot(axis, cross(sub(h, scale(o, m)), up))
         return out
 
     def _backward(self, chain, gravity: bool, token):
@@ -351,8 +306,8 @@ class ChainEngine:
 
     def _point_acc(self, b, point):
         """Bias acceleration of a ``point`` moving with body ``b`` (from its anchor's)."""
-        r = _sub(point, b["o"])
-        return _add(b["acc"], _add(_cross(b["dw"], r), _cross(b["w"], _cross(b["w"], r))))
+        r = sub(point, b["o"])
+        return add(b["acc"], add(cross(b["dw"], r), cross(b["w"], cross(b["w"], r))))
 
     def _mass_matrix(self, chain, back):
         """Mass matrix (nested tuples) from the composite rigid bodies: ``M[i, j] = S_j . (L_i,
@@ -362,13 +317,13 @@ class ChainEngine:
         by_dof = self._by_dof
         armature = self.arm.mj_model.dof_armature
         M = [[None] * nv for _ in range(nv)]
-        twists = [(chain[by_dof[j]]["axis"], _cross(chain[by_dof[j]]["o"], chain[by_dof[j]]["axis"])) for j in range(nv)]
+        twists = [(chain[by_dof[j]]["axis"], cross(chain[by_dof[j]]["o"], chain[by_dof[j]]["axis"])) for j in range(nv)]
         for i in range(nv):
             L, P = back[by_dof[i]]["L"], back[by_dof[i]]["P"]
             for j in range(nv):
                 if by_dof[j] <= by_dof[i]:
                     a, v0 = twists[j]
-                    M[i][j] = total(_dot(a, L), _dot(v0, P), float(armature[i]) if i == j else 0.0)
+                    M[i][j] = total(dot(a, L), dot(v0, P), float(armature[i]) if i == j else 0.0)
                     M[j][i] = M[i][j]
         return M
 
@@ -392,38 +347,79 @@ class ChainEngine:
         chain, factor = self._at_qpos0()
         ee = self.arm.ee_body_id - 1
         by_dof = self._by_dof
-        cols = [_cross(chain[i]["axis"], _sub(chain[ee]["com"], chain[i]["o"])) if i <= ee else (0.0,) * 3
+        cols = [cross(chain[i]["axis"], sub(chain[ee]["com"], chain[i]["o"])) if i <= ee else (0.0,) * 3
                 for i in (by_dof[k] for k in range(self.arm.nv))]
         rows = [[c[r] for c in cols] for r in range(3)]
-        return total(*(_dot(row, linalg.solve_factored(factor, row)) for row in rows)) / 3
+        return total(*(dot(row, linalg.solve_factored(factor, row)) for row in rows)) / 3
+
+    def _observed(self, needs: Needs, q, dq, token):
+        """What the chain gives the law and the step at ``(q, dq)``: the site's position ``s``
+        and rotation ``R``, its Jacobian's columns ``cols`` (per dof, linear then angular), the
+        bias forces, gravity's share of them and ``jdot_dq`` (None where ``needs`` has no use for
+        them), the mass matrix ``M``; and under ``res``, per body of the chain, the spatial
+        quantities of :mod:`jaximp.engines.chain_tangent` (joint twist ``S``, velocity ``v``,
+        bias acceleration ``a``, inertia ``I``, the subtree's bias force ``F`` and inertia
+        ``Ic``)."""
+        nv = self.arm.nv
+        chain = self._forward(q, dq, token)
+        back = self._backward(chain, needs.gravity, token)
+        _, site = self._bodies
+        ee = chain[site["body"]]
+        s = add(ee["p"], mv(ee["R"], site["pos"]))
+        by_dof = self._by_dof
+        # Site Jacobian: dofs of bodies up to the end effector's.
+        cols = []
+        for k in range(nv):
+            b = chain[by_dof[k]]
+            cols.append(cross(b["axis"], sub(s, b["o"])) + b["axis"] if by_dof[k] <= site["body"] else (0.0,) * 6)
+        out = dict(s=s, R=mm(ee["R"], site["rot"]), cols=cols, M=self._mass_matrix(chain, back),
+                   bias=[back[by_dof[k]]["bias"] for k in range(nv)], gravity=None, jdot_dq=None)
+        if needs.gravity:
+            out["gravity"] = [back[by_dof[k]]["gravity"] for k in range(nv)]
+        if needs.jdot_dq:
+            gravity = tuple(float(gi) for gi in self.arm.mj_model.opt.gravity)
+            out["jdot_dq"] = add(self._point_acc(ee, s), gravity) + ee["dw"]  # undo the gravity trick
+        dqs = linalg.unstack(dq)
+        res = dict(S=[], v=[], a=[], I=[], F=[], Ic=[])
+        v_origin = (0.0, 0.0, 0.0)  # velocity of the body point at the world origin
+        for b, bk in zip(chain, back):
+            twist = None if b["axis"] is None else (b["axis"], cross(b["o"], b["axis"]))
+            if twist is not None:
+                v_origin = add(v_origin, scale(twist[1], dqs[b["dof"]]))
+            w, dw = b["w"], b["dw"]
+            res["S"].append(twist)
+            res["v"].append((w, v_origin))
+            res["a"].append((dw, sub(b["acc"], add(cross(dw, b["o"]), cross(w, add(v_origin, cross(w, b["o"])))))))
+            res["I"].append(vectors.inertia(b["mass"], b["com"], b["inertia"]))
+            res["F"].append((add(bk["N"], cross(b["o"], bk["F"])), bk["F"]))
+            res["Ic"].append((bk["m"], bk["h"], bk["J"]))
+        out["res"] = res
+        return out
+
+    @functools.cached_property
+    def _tangent(self):
+        """The derivative of :meth:`_observed` (see :mod:`jaximp.engines.chain_tangent`)."""
+        bodies, site = self._bodies
+        up = tuple(-float(g) for g in self.arm.mj_model.opt.gravity)
+        return functools.partial(chain_tangent.tangent, tuple(b["dof"] for b in bodies), site["body"], up)
 
     def observe(self, state, needs: Needs, token=None):
         """What the law sees at ``state``, and the work for :meth:`advance`. ``token``: see
         :func:`jaximp.staging.staged` (speed only; results are the same without it)."""
         q, dq = state[:2]
         nv = self.arm.nv
-        chain = self._forward(q, dq, token)
-        back = self._backward(chain, needs.gravity, token)
-        _, site = self._bodies
-        ee = chain[site["body"]]
-        s = _add(ee["p"], _mv(ee["R"], site["pos"]))
-        R_s = _mm(ee["R"], site["rot"])
+        fn = functools.partial(self._observed, needs)
+        # The analytical derivative needs the masses fixed: with a traced mass or payload centre
+        # the chain is differentiated as it is computed. The token is an argument: a custom
+        # derivative must not close over a tracer.
+        if all(is_constant(m) for m in self.masses.values()) and self.payload_com is None:
+            out = staged(fn, None, q, dq, token, tangent=self._tangent)
+        else:
+            out = fn(q, dq, token)
+        s, R_s, cols, M = out["s"], out["R"], out["cols"], out["M"]
         stack = functools.partial(_stack, dtype=q.dtype)
-        by_dof = self._by_dof
-        # Site Jacobian: dofs of bodies up to the end effector's.
-        cols = []
-        for k in range(nv):
-            b = chain[by_dof[k]]
-            cols.append(_cross(b["axis"], _sub(s, b["o"])) + b["axis"] if by_dof[k] <= site["body"] else (0.0,) * 6)
-        M = self._mass_matrix(chain, back)
 
-        extra = {}
-        if needs.gravity:
-            extra["gravity"] = stack([back[by_dof[k]]["gravity"] for k in range(nv)])
-        if needs.jdot_dq:
-            gravity = tuple(float(gi) for gi in self.arm.mj_model.opt.gravity)
-            a_s = _add(self._point_acc(ee, s), gravity)  # undo the gravity trick
-            extra["jdot_dq"] = stack(a_s + ee["dw"])
+        extra = {k: stack(out[k]) for k in ("gravity", "jdot_dq") if out[k] is not None}
         J = jnp.stack([stack(c) for c in cols], axis=-1)  # (6, nv)
         # Without joint damping the integration step's M + dt D is M itself: one factor for both.
         # Factor and solves are staged: unstaged, XLA would recompute each factor entry in every
@@ -442,15 +438,15 @@ class ChainEngine:
             minv_rows = A = None
             if self.joint_friction is None:
                 minv_rows = spd_solve(token, factor, M, rows)
-                A = [[_dot(a, b) for b in minv_rows] for a in rows]
-            touch = (rows, minv_rows, A, gap, *plane.reference(gap, [_dot(row, dqs) for row in rows]), plane.frame)
+                A = [[dot(a, b) for b in minv_rows] for a in rows]
+            touch = (rows, minv_rows, A, gap, *plane.reference(gap, [dot(row, dqs) for row in rows]), plane.frame)
         work = (M, cols, factor, touch, state[2:])
         if needs.minv_jt:
             minv_jt = spd_solve(token, factor, M, [[cols[k][r] for k in range(nv)] for r in range(6)])
             extra["minv_jt"] = jnp.stack([stack(c) for c in minv_jt], axis=-1)
         twist = stack([total(*(mul(cols[k][r], dqs[k]) for k in range(nv))) for r in range(6)])
         obs = Observation(stack(s), jnp.stack([stack(row) for row in R_s]), J, twist,
-                          stack([back[by_dof[k]]["bias"] for k in range(nv)]), q, dq, **extra)
+                          stack(out["bias"]), q, dq, **extra)
         return obs, work
 
     def advance(self, work, obs: Observation, tau, f_ext, token=None):
@@ -486,7 +482,7 @@ class ChainEngine:
                 qacc = _stack(a, dq.dtype)
         elif touch is not None:
             # Staged: unstaged, XLA copies the 16 active-set solves into each of their consumers.
-            fs = staged(row_forces, token, gap <= 0, [_dot(row, free) for row in rows], A, aref, R)
+            fs = staged(row_forces, token, gap <= 0, [dot(row, free) for row in rows], A, aref, R)
             if damped:
                 force = force + sum(_stack(row, dq.dtype) * f for row, f in zip(rows, fs))
             else:
