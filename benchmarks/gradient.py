@@ -12,6 +12,7 @@ compiles as ``jaximp.jit`` does.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -114,15 +115,15 @@ def idioms_with_process_flags(T):
 
 
 def setup(T, B, engine_name):
-    """``(gains, loss, engine)``: B copies of the default gains and ``loss(g, checkpoint)``, the RMS
-    position error of one row's T-step rollout of the default scenario."""
+    """``(gains, loss, engine)``: B copies of the default gains and ``loss(g, checkpoint[, engine])``,
+    the RMS position error of one row's T-step rollout of the default scenario."""
     sc = scenario.default(duration=T * 1e-3)
     config = make_config(actuator=jaximp.Actuator(saturation="smooth"))
     ref, q0, dq0, f_ext, dt = prepare_inputs(sc.arm, sc.reference, None, None, None, None)
     engine = make_engine(sc.arm, dt, None, engine_name)
     gains = cast_gains(jaximp.Gains(K=np.tile(scenario.K_DEFAULT, (B, 1)), B=np.tile(scenario.B_DEFAULT, (B, 1))))
 
-    def loss(g, checkpoint):
+    def loss(g, checkpoint, engine=engine):
         r = rollout.rollout(engine, config, ref, g, q0, dq0, f_ext, checkpoint=checkpoint)
         return metrics.rms_position_error(r)
 
@@ -139,21 +140,26 @@ def measure(T, B, engine_name):
     fwd_mem = lowered.compile().memory_analysis().temp_size_in_bytes
     rows["forward"] = {"time_s": timed(fwd, gains), "temp_bytes": int(fwd_mem), "compile_s": time.perf_counter() - t0}
     # Derivatives staged (the form plain jax.jit gets, and tune's from 48 rows per device) and
-    # not (jaximp.jit's default): the before and after of choosing by batch size.
-    for ckpt, stage in ((False, False), (True, True), (True, False)):
-        grad = jax.vmap(jax.grad(lambda g: loss(g, ckpt)))
+    # not (jaximp.jit's default): the before and after of choosing by batch size. The serial
+    # chain's derivative by its bodies' motion, and (rows "_operations") by its operations.
+    variants = [(False, False, True), (True, True, True), (True, False, True)]
+    if hasattr(engine, "kinematic_derivative"):
+        variants += [(True, True, False), (True, False, False)]
+    for ckpt, stage, kinematic in variants:
+        eng = dataclasses.replace(engine, kinematic_derivative=kinematic) if not kinematic else engine
+        grad = jax.vmap(jax.grad(lambda g: loss(g, ckpt, eng)))
         t0 = time.perf_counter()
         with _compile.staged_derivatives(stage):
             compiled = jax.jit(grad, compiler_options=_compile.CPU_COMPILER_OPTIONS).lower(gains).compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis().temp_size_in_bytes
-        name = f"gradient{'_checkpoint' if ckpt else ''}{'_staged' if stage else ''}"
+        name = f"gradient{'_checkpoint' if ckpt else ''}{'_staged' if stage else ''}{'' if kinematic else '_operations'}"
         rows[name] = {"time_s": timed(compiled, gains), "temp_bytes": int(mem), "compile_s": compile_s}
     f = rows["forward"]
     print(f"T = {T}, B = {B}, {'float64' if jax.config.jax_enable_x64 else 'float32'}, engine {type(engine).__name__}, {jax.devices()[0].platform}")
-    print(f"{'program':<30}{'time (s)':>10}{'x forward':>11}{'temp MB':>10}{'x forward':>11}{'compile (s)':>13}")
+    print(f"{'program':<42}{'time (s)':>10}{'x forward':>11}{'temp MB':>10}{'x forward':>11}{'compile (s)':>13}")
     for name, r in rows.items():
-        print(f"{name:<30}{r['time_s']:>10.3f}{r['time_s'] / f['time_s']:>11.2f}{r['temp_bytes'] / 1e6:>10.1f}"
+        print(f"{name:<42}{r['time_s']:>10.3f}{r['time_s'] / f['time_s']:>11.2f}{r['temp_bytes'] / 1e6:>10.1f}"
               f"{r['temp_bytes'] / max(f['temp_bytes'], 1):>11.2f}{r['compile_s']:>13.1f}", flush=True)
     return {"B": B, "rows": rows}
 

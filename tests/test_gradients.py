@@ -125,9 +125,7 @@ def test_chain_derivative_by_kinematics_matches_differentiating_its_operations(n
         cot = jax.tree_util.tree_map(lambda x: jnp.asarray(np.random.default_rng(4).normal(size=x.shape)), y)
         return vjp(cot)
 
-    traced_mass = dataclasses.replace(engine, masses={arm.mj_model.body(arm.ee_body_id).name: jnp.asarray(
-        float(arm.mj_model.body_mass[arm.ee_body_id]))})  # a traced mass: the operations are differentiated
-    for have, want in zip(pulled(engine), pulled(traced_mass)):
+    for have, want in zip(pulled(engine), pulled(dataclasses.replace(engine, kinematic_derivative=False))):
         np.testing.assert_allclose(have, want, rtol=1e-9, atol=1e-9)
 
 

@@ -95,6 +95,9 @@ class ChainEngine:
     masses: dict = dataclasses.field(default_factory=dict)  # body name -> mass (kg), may be traced
     payload_com: object = None  # (3,) centre of the payload body in the site frame, may be traced
     dof_weight: tuple | None = None  # MuJoCo's dof_invweight0 for these masses (None: the model's)
+    # The chain's derivative by its bodies' motion (chain_tangent), or, False, by differentiating
+    # its operations (the reference the tests and benchmarks.gradient compare it with).
+    kinematic_derivative: bool = True
 
     def __post_init__(self):
         why = chain_unsupported(self.arm.mj_model)
@@ -412,7 +415,7 @@ class ChainEngine:
         # The analytical derivative needs the masses fixed: with a traced mass or payload centre
         # the chain is differentiated as it is computed. The token is an argument: a custom
         # derivative must not close over a tracer.
-        if all(is_constant(m) for m in self.masses.values()) and self.payload_com is None:
+        if self.kinematic_derivative and all(is_constant(m) for m in self.masses.values()) and self.payload_com is None:
             out = staged(fn, None, q, dq, token, tangent=self._tangent)
         else:
             out = fn(q, dq, token)
