@@ -102,11 +102,11 @@ def test_chain_derivative_by_kinematics_matches_differentiating_its_operations(n
     arm = (jaximp.load_arm(os.path.join(DATA, name + ".xml")) if name.endswith("_like") else
            jaximp.with_payload(jaximp.load_arm("puma560"), 2.0, com=(0.0, 0.01, 0.05)) if "payload" in name else jaximp.load_arm(name))
     engine = ChainEngine(arm, 1e-3)
-    needs = Needs(minv_jt=True, jdot_dq=True, gravity=True)
     rng = np.random.default_rng(3)
     q, dq, tq, tdq = (jnp.asarray(rng.normal(size=arm.nv)) for _ in range(4))
-    out, expected = jax.jvp(lambda q, dq: engine._observed(needs, q, dq, None), (q, dq), (tq, tdq))
-    for staged in (False, True):
+    for needs, staged in ((Needs(), False), (Needs(minv_jt=True, jdot_dq=True, gravity=True), False),
+                          (Needs(minv_jt=True, jdot_dq=True, gravity=True), True)):
+        out, expected = jax.jvp(lambda q, dq: engine._observed(needs, q, dq, None), (q, dq), (tq, tdq))
         with jaximp.compile.staged_derivatives(staged):
             got = engine._tangent((q, dq, jnp.asarray(True)), (tq, tdq, 0.0), out)
         paths, tree = jax.tree_util.tree_flatten_with_path(expected)
