@@ -7,10 +7,11 @@ and MuJoCo's semi-implicit Euler with implicit joint damping. Everything is unro
 bodies at trace time and written on scalars, so under ``vmap`` every operation is elementwise over
 the batch; each body is one staged computation (:func:`jaximp.staging.staged`) so that XLA
 computes it once. The chain's derivative is not that of its operations but the rigid-body one of
-:mod:`jaximp.engines.chain_tangent` (with masses or a payload centre traced, the operations'). A wall adds its contact (with or without friction), solved exactly by
-:mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as Menagerie's FR3
-ships with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`, together with the
-wall's contact rows when there are both.
+:mod:`jaximp.engines.chain_tangent` (with masses or a payload centre traced, the operations'). A
+wall adds its contact (with or without friction), solved exactly by
+:mod:`jaximp.engines.contact`; joints' dry friction (``frictionloss``, as Menagerie's FR3 ships
+with) is solved to MuJoCo's optimum by :mod:`jaximp.engines.friction`, together with the wall's
+contact rows when there are both.
 """
 
 from __future__ import annotations
@@ -421,7 +422,6 @@ class ChainEngine:
             out = fn(q, dq, token)
         s, R_s, cols, M = out["s"], out["R"], out["cols"], out["M"]
         stack = functools.partial(_stack, dtype=q.dtype)
-
         extra = {k: stack(out[k]) for k in ("gravity", "jdot_dq") if out[k] is not None}
         J = jnp.stack([stack(c) for c in cols], axis=-1)  # (6, nv)
         # Without joint damping the integration step's M + dt D is M itself: one factor for both.
