@@ -356,14 +356,14 @@ class ChainEngine:
         rows = [[c[r] for c in cols] for r in range(3)]
         return total(*(dot(row, linalg.solve_factored(factor, row)) for row in rows)) / 3
 
-    def _observed(self, needs: Needs, q, dq, token):
+    def _observed(self, needs: Needs, q, dq, token, residuals: bool = True):
         """What the chain gives the law and the step at ``(q, dq)``: the site's position ``s``
         and rotation ``R``, its Jacobian's columns ``cols`` (per dof, linear then angular), the
         bias forces, gravity's share of them and ``jdot_dq`` (None where ``needs`` has no use for
         them), the mass matrix ``M``; and under ``res``, per body of the chain, the spatial
         quantities of :mod:`jaximp.engines.chain_tangent` (joint twist ``S``, velocity ``v``,
         bias acceleration ``a``, inertia ``I``, the subtree's bias force ``F`` and inertia
-        ``Ic``)."""
+        ``Ic``; only with ``residuals``)."""
         nv = self.arm.nv
         chain = self._forward(q, dq, token)
         back = self._backward(chain, needs.gravity, token)
@@ -383,6 +383,8 @@ class ChainEngine:
         if needs.jdot_dq:
             gravity = tuple(float(gi) for gi in self.arm.mj_model.opt.gravity)
             out["jdot_dq"] = add(self._point_acc(ee, s), gravity) + ee["dw"]  # undo the gravity trick
+        if not residuals:
+            return out
         dqs = linalg.unstack(dq)
         res = dict(S=[], v=[], a=[], I=[], F=[], Ic=[])
         v_origin = (0.0, 0.0, 0.0)  # velocity of the body point at the world origin
@@ -419,7 +421,7 @@ class ChainEngine:
         if self.kinematic_derivative and all(is_constant(m) for m in self.masses.values()) and self.payload_com is None:
             out = staged(fn, None, q, dq, token, tangent=self._tangent)
         else:
-            out = fn(q, dq, token)
+            out = fn(q, dq, token, residuals=False)
         s, R_s, cols, M = out["s"], out["R"], out["cols"], out["M"]
         stack = functools.partial(_stack, dtype=q.dtype)
         extra = {k: stack(out[k]) for k in ("gravity", "jdot_dq") if out[k] is not None}
