@@ -12,7 +12,8 @@ from jaximp.arm import Arm, load_arm, with_payload
 from jaximp.compile import jit
 from jaximp.devices import use_cpu_cores
 from jaximp.control import Gains, LawConfig
-from jaximp.errors import ArmError, CompileWarning, JaximpError, ResultFileError, SimulationWarning, UnreachablePoseError
+from jaximp.errors import (ArmError, CompileWarning, GradientWarning, JaximpError, ResultFileError, SimulationWarning,
+                           UnreachablePoseError)
 from jaximp.ik import solve_ik
 from jaximp.kinematics import ee_jacobian, ee_pose
 from jaximp.result import Result, health_check, load_result
@@ -33,6 +34,7 @@ __all__ = [
     "ContactGains",
     "GainSchedule",
     "Gains",
+    "GradientWarning",
     "JaximpError",
     "LawConfig",
     "Reference",

@@ -25,3 +25,8 @@ class SimulationWarning(UserWarning):
 class CompileWarning(UserWarning):
     """This process's settings will make a program compile far longer than it needs to (say which,
     and what to do instead)."""
+
+
+class GradientWarning(UserWarning):
+    """A gradient through this problem is exact but can mislead a descent (say why, and what to do
+    instead)."""

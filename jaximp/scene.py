@@ -1,7 +1,11 @@
 """Contact scenes: the arm plus a compliant plane (wall or table) touched by a sphere at the end effector.
 
 Only the end-effector sphere and the plane collide (the arm's own geoms never do). The contact
-is soft (``solref``/``solimp``) so forces and their gradients are smooth in the penetration.
+is soft (``solref``/``solimp``): inside the plane the force is smooth in the penetration. At
+touchdown it jumps by the contact's damping times the approach speed, scaled by the impedance at
+zero penetration (``solimp``'s ``dmin``, 0.9 by MuJoCo's default); with
+:data:`SOFT_ONSET_SOLIMP` it starts from nearly zero instead, which gradients through a
+touchdown need (README, "Gradients through a touchdown").
 """
 
 from __future__ import annotations
@@ -17,6 +21,13 @@ from jaximp.arm import Arm
 from jaximp.errors import JaximpError
 
 EE_GEOM = "jaximp_ee_sphere"
+# MuJoCo's default solimp but for dmin: the impedance rises from 1e-4 at zero penetration to 0.95
+# at 1 mm, so the force starts continuously at touchdown. On the contact task (experiments/
+# contact_onset.py) the loss jumped by up to 0.012 as the touchdown moved by a step with dmin 0.9;
+# with 0.01 its slope over a scan was within 2 % of the gradient's, with 1e-3 and 1e-4 equal to it.
+SOFT_ONSET_SOLIMP = (1e-4, 0.95, 0.001, 0.5, 2.0)
+# Above this dmin tune warns that a gradient through a touchdown can mislead (GradientWarning).
+HARD_ONSET_DMIN = 0.01
 PLANE_GEOM = "jaximp_plane"
 
 
@@ -27,7 +38,8 @@ class Wall:
     Attributes:
       point, normal: ``(3,)`` in base axes (m). A table is ``Wall(point=(0, 0, h), normal=(0, 0, 1))``.
       solref: MuJoCo ``(timeconst s, dampratio)`` of the contact; larger timeconst is softer.
-      solimp: MuJoCo contact impedance ``(dmin, dmax, width m, midpoint, power)``.
+      solimp: MuJoCo contact impedance ``(dmin, dmax, width m, midpoint, power)``; for gradients
+        through a touchdown use :data:`jaximp.scene.SOFT_ONSET_SOLIMP` (see the module docstring).
       friction: sliding friction coefficient; 0 makes a frictionless contact (normal force only),
         above 0 a condim-3 contact (MuJoCo's pyramidal cone unless the model chooses elliptic).
       radius: radius (m) of the end-effector contact sphere, centred on the ee site.

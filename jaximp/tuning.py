@@ -34,7 +34,7 @@ from jaximp import devices as _devices
 from jaximp import optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import LAW_GAINS, Gains
-from jaximp.errors import CompileWarning, JaximpError
+from jaximp.errors import CompileWarning, GradientWarning, JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
 from jaximp.objectives import Objective
 from jaximp.param import Diagonal
@@ -43,7 +43,7 @@ from jaximp.scenario import Scenario
 from jaximp.schedule import ContactGains, GainSchedule
 from jaximp.arm import payload_template, with_payload
 from jaximp.engines import make_engine, with_model_params
-from jaximp.scene import stack_walls
+from jaximp.scene import HARD_ONSET_DMIN, stack_walls
 from jaximp.simulate import make_config, prepare_inputs, simulate
 
 
@@ -964,6 +964,8 @@ def tune(
     Warns:
       CompileWarning: a gradient method in a process whose XLA flags hoist the rollout's loop
       (:func:`jaximp.compile.use_process_flags`), under which its step compiles several times longer.
+      GradientWarning: a gradient method with a wall whose force jumps at touchdown (``solimp``'s
+      ``dmin`` above ``jaximp.scene.HARD_ONSET_DMIN``), where the gradient can point uphill.
 
     Example:
       >>> from jaximp import Actuator, param, scenario
@@ -1026,6 +1028,15 @@ def tune(
             "(jaximp.compile.use_process_flags, or xla_cpu_small_while_loop_byte_threshold in XLA_FLAGS), and under them "
             "the gradient step compiles several times longer (the PUMA 560's 42 full gains: 148 s against 40 s, README "
             "\"Process flags\"); to tune, start Python without them", CompileWarning, stacklevel=2)
+    wall = scenarios[0].wall
+    if method != "cmaes" and wall is not None and wall.solimp[0] > HARD_ONSET_DMIN:
+        warnings.warn(
+            f"tune(method={method!r}) with a contact whose force jumps at touchdown: the wall's solimp has dmin = "
+            f"{wall.solimp[0]:g}, so its damping acts from the first step inside, and the loss jumps each time the "
+            "touchdown moves by a step. The gradient, exact between the jumps, cannot see them and can point uphill "
+            "(on the contact task it did: README, \"Gradients through a touchdown\"). For gradient tuning give the wall "
+            "a soft onset, Wall(..., solimp=jaximp.scene.SOFT_ONSET_SOLIMP), or use method='cmaes'", GradientWarning,
+            stacklevel=2)
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, arm, engine, (refs, q0, dq0, f_ext, model), dt = _setup(scenarios, law, actuator, law_config, dt, substeps)
     param = Diagonal() if param is None else param

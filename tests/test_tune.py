@@ -612,16 +612,27 @@ def test_killed_cmaes_then_gradient_run_resumes_in_the_phase_it_was_killed_in(pl
     assert not path.with_name("tune.gradient.npz").exists()
 
 
-def test_tune_averages_over_payloads_and_wall_placements(planar):
+@pytest.mark.parametrize("solimp", [None, jaximp.scene.SOFT_ONSET_SOLIMP])
+def test_tune_averages_over_payloads_and_wall_placements(planar, solimp):
     """Scenarios may differ in payload and wall placement (model parameters per scenario, on the
-    fast path): the first loss is the mean of each scenario's loss run on its own."""
+    fast path): the first loss is the mean of each scenario's loss run on its own. With MuJoCo's
+    default solimp the contact's force jumps at touchdown, and tuning by gradient warns about it;
+    with a soft onset it does not."""
     ref = planar_reference(planar, 0.1)
     gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
     x0 = ref.position[0]
     direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
-    walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0)) for d in (0.005, 0.01)]
+    walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0),
+                         **({} if solimp is None else {"solimp": solimp})) for d in (0.005, 0.01)]
     scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
-    result = tune(scenarios, gains, method="gradient", steps=1, starts=1, scale_grid=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = tune(scenarios, gains, method="gradient", steps=1, starts=1, scale_grid=False)
+    onset = [w for w in caught if issubclass(w.category, jaximp.GradientWarning)]
+    if solimp is None:
+        assert len(onset) == 1 and "dmin = 0.9" in str(onset[0].message) and "SOFT_ONSET_SOLIMP" in str(onset[0].message)
+    else:
+        assert not onset, [str(w.message) for w in onset]
     objective = Objective()
     alone = []
     for sc in scenarios:
