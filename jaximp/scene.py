@@ -21,14 +21,15 @@ from jaximp.arm import Arm
 from jaximp.errors import JaximpError
 
 EE_GEOM = "jaximp_ee_sphere"
+PLANE_GEOM = "jaximp_plane"
 # MuJoCo's default solimp but for dmin: the impedance rises from 1e-4 at zero penetration to 0.95
 # at 1 mm, so the force starts continuously at touchdown. On the contact task (experiments/
 # contact_onset.py) the loss jumped by up to 0.012 as the touchdown moved by a step with dmin 0.9;
-# with 0.01 its slope over a scan was within 2 % of the gradient's, with 1e-3 and 1e-4 equal to it.
+# with 0.01 its slope over a scan was within 2 % of the gradient's, with 1e-3 within 0.1 %, and
+# with 1e-4 no jump was seen.
 SOFT_ONSET_SOLIMP = (1e-4, 0.95, 0.001, 0.5, 2.0)
 # Above this dmin tune warns that a gradient through a touchdown can mislead (GradientWarning).
 HARD_ONSET_DMIN = 0.01
-PLANE_GEOM = "jaximp_plane"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -157,7 +157,8 @@ def contact(draws: int = 4, held_out: int = 4, seed: int = 0, duration: float = 
     table's height is off the reference's by up to ``height`` m and its contact time constant
     (stiffness) log-uniform in ``timeconst`` (s), per draw. Loss: RMS contact-force error (N) +
     0.1 x RMS position error (mm) + RMS orientation error (deg) + 100 x the torque's RMS change
-    per period + 10 x the torque-limit penalty."""
+    per period + 10 x the torque-limit penalty. The table has MuJoCo's default ``solimp``, whose
+    force jumps at touchdown: gradient tuning then warns (see :data:`jaximp.scene.SOFT_ONSET_SOLIMP`)."""
     _check(draws, held_out, duration)
     base = _scenario.wall(duration=duration, settle=0.0)
     p0, R0, R1 = base.reference.position[0], base.reference.rotation[0], base.reference.rotation[-1]
