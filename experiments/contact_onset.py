@@ -60,13 +60,10 @@ def scan(draws, actuator, objective, chol, F_d, params):
     ``params``, in float64: ``(steps (POINTS,), losses (POINTS, draws), first (POINTS, draws), |g|)``."""
     x0, unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params))
 
-    def runs(x):
-        gains = chol.gains(unravel(x), F_d)
-        return gains, [jaximp.simulate(sc.arm, sc.reference, gains, q0=sc.q0, f_ext=sc.f_ext, scene=sc.wall, actuator=actuator)
-                       for sc in draws]
-
     def per_draw(x):
-        gains, results = runs(x)
+        gains = chol.gains(unravel(x), F_d)
+        results = [jaximp.simulate(sc.arm, sc.reference, gains, q0=sc.q0, f_ext=sc.f_ext, scene=sc.wall, actuator=actuator)
+                   for sc in draws]
         touching = [jnp.linalg.norm(r.F_ext[:, :3], axis=-1) > 0 for r in results]
         # The first step in contact (-1: none).
         first = [jnp.where(jnp.any(t), jnp.argmax(t), -1) for t in touching]
