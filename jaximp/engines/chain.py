@@ -271,14 +271,7 @@ class ChainEngine:
         N = add(add(nb, cross(rc, fb)), child["N"])
         if o_child is not None:
             N = add(N, cross(sub(o_child, o), child["F"]))
-        m = total(child["m"], mass)
-        h = add(child["h"], scale(com, mass))
-        cc = dot(com, com)
-        J = [[None] * 3 for _ in range(3)]
-        for i in range(3):
-            for j in range(i, 3):
-                J[i][j] = J[j][i] = total(child["J"][i][j], inertia[i][j], mul(mass, minus(cc if i == j else 0.0, mul(com[i], com[j]))))
-        J = tuple(tuple(row) for row in J)
+        m, h, J = vectors.inertia_add((child["m"], child["h"], child["J"]), vectors.inertia(mass, com, inertia))
         out = dict(F=F, N=N, m=m, h=h, J=J)
         axis = b["axis"]
         if axis is not None:

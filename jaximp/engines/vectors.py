@@ -26,11 +26,7 @@ def mm(A, B):
 def rirt(R, inertia):
     """``R I R^T`` for a constant symmetric ``I``: six products, the rest by symmetry."""
     RI = mm(R, inertia)
-    out = [[None] * 3 for _ in range(3)]
-    for i in range(3):
-        for j in range(i, 3):
-            out[i][j] = out[j][i] = total(*(mul(RI[i][k], R[j][k]) for k in range(3)))
-    return tuple(tuple(row) for row in out)
+    return symmetric(lambda i, j: total(*(mul(RI[i][k], R[j][k]) for k in range(3))))
 
 
 def add(a, b):
@@ -89,17 +85,26 @@ def pair(m, f):
     return total(dot(m[0], f[0]), dot(m[1], f[1]))
 
 
+def symmetric(entry):
+    """The symmetric 3 x 3 matrix with upper-triangle entries ``entry(i, j)`` (``i <= j``), each
+    computed once and shared with its mirror."""
+    out = [[None] * 3 for _ in range(3)]
+    for i in range(3):
+        for j in range(i, 3):
+            out[i][j] = out[j][i] = entry(i, j)
+    return tuple(tuple(row) for row in out)
+
+
 def inertia(mass, com, rot_inertia):
-    """A body's spatial inertia from its mass, centre and rotational inertia about the centre
-    (world axes)."""
+    """A body's spatial inertia from its mass, centre and (symmetric) rotational inertia about the
+    centre (world axes): the parallel-axis theorem for ``J``."""
     cc = dot(com, com)
-    J = tuple(tuple(total(rot_inertia[i][j], mul(mass, minus(cc if i == j else 0.0, mul(com[i], com[j]))))
-                    for j in range(3)) for i in range(3))
+    J = symmetric(lambda i, j: total(rot_inertia[i][j], mul(mass, minus(cc if i == j else 0.0, mul(com[i], com[j])))))
     return mass, scale(com, mass), J
 
 
 def inertia_add(A, B):
-    return total(A[0], B[0]), add(A[1], B[1]), tuple(add(ra, rb) for ra, rb in zip(A[2], B[2]))
+    return total(A[0], B[0]), add(A[1], B[1]), symmetric(lambda i, j: total(A[2][i][j], B[2][i][j]))
 
 
 def momentum(I, m):
@@ -116,6 +121,6 @@ def inertia_rate(I, m):
     t, u = m
     tJ = [cross(t, tuple(J[r][c] for r in range(3))) for c in range(3)]  # columns of [t]x J
     ht = dot(h, u)
-    dJ = tuple(tuple(total(tJ[c][r], tJ[r][c], mul(2.0, ht) if r == c else 0.0, mul(-1.0, mul(u[r], h[c])), mul(-1.0, mul(h[r], u[c])))
-                     for c in range(3)) for r in range(3))
+    dJ = symmetric(lambda r, c: total(tJ[c][r], tJ[r][c], mul(2.0, ht) if r == c else 0.0, mul(-1.0, mul(u[r], h[c])),
+                                      mul(-1.0, mul(h[r], u[c]))))
     return 0.0, add(cross(t, h), scale(u, mass)), dJ
