@@ -8,7 +8,10 @@ Problems, all on `Actuator.realistic` (the PUMA 560):
 - ``default``: the default 5 s move; loss = RMS position error (mm) + RMS orientation error (deg)
   + 10 x the torque-limit penalty; diagonal box K in [1, 1e5], B in [0.01, 1e4];
 - the tasks of `jaximp.tasks` (``free_space``, ``contact``, ``collision``, ``payload``): their
-  training draws (4, 1 s moves), objectives and boxes; the loss is the mean over the draws.
+  training draws (4, 1 s moves), objectives and boxes; the loss is the mean over the draws;
+- ``contact_soft``, ``collision_soft`` (not run unless named): those tasks with the same draws but
+  a soft contact onset, `jaximp.scene.SOFT_ONSET_SOLIMP`, where the contact force rises
+  continuously from zero penetration (MuJoCo's default makes it jump at touchdown).
 Parameterisations, each starting from the original's gains:
 - ``diagonal`` (12 parameters, `param.Diagonal` in the problem's box); random search by
   Latin-hypercube batches of 256 in the same box;
@@ -56,6 +59,8 @@ LABELS = {"cmaes": "tune (default: CMA-ES)", "gradient": 'tune(method="gradient"
           "random": "random search"}
 KINDS = ("diagonal", "full", "schedule", "contact")
 HELD_OUT = 16  # a task's held-out draws (its training draws are the same whatever their number)
+SOFT = "_soft"  # the suffix of a wall task's soft-onset problem
+SOFT_PROBLEMS = ("contact" + SOFT, "collision" + SOFT)
 
 
 class Problem:
@@ -70,7 +75,9 @@ class Problem:
             self.actuator = Actuator.realistic(sc.arm)
             self.box = param.Diagonal(K_bounds=(1.0, 1e5), B_bounds=(0.01, 1e4))
         else:
-            task = tasks.TASKS[name](draws=4, held_out=HELD_OUT)
+            soft = name in SOFT_PROBLEMS
+            impedance = {"solimp": jaximp.scene.SOFT_ONSET_SOLIMP} if soft else {}
+            task = tasks.TASKS[name.removesuffix(SOFT) if soft else name](draws=4, held_out=HELD_OUT, **impedance)
             self.scenarios, self.gains0, self.held_out = list(task.train), task.gains, list(task.held_out)
             self.objective, self.actuator, self.box = task.objective, task.actuator, task.param
 
@@ -188,7 +195,8 @@ def report(key, budget, runs, held_out):
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--problems", nargs="+", choices=["default", *tasks.TASKS], default=["default", *tasks.TASKS])
+    parser.add_argument("--problems", nargs="+", choices=["default", *tasks.TASKS, *SOFT_PROBLEMS],
+                        default=["default", *tasks.TASKS])
     parser.add_argument("--gains", nargs="+", choices=KINDS, default=["diagonal"])
     parser.add_argument("--budget", type=float, default=60.0, help="seconds per method and seed, compilation included")
     parser.add_argument("--seeds", type=int, default=2, help="runs per method: seeds 0, 1, ...")

@@ -149,16 +149,23 @@ def free_space(draws: int = 4, held_out: int = 4, seed: int = 0, duration: float
 _TRACKING = Objective(position=1.0, orientation=1.0, torque_rate=100.0, torque_limit=10.0)
 
 
+def _impedance(solimp) -> dict:
+    """A wall's ``solimp`` as keyword arguments: none for None (the wall's default)."""
+    return {} if solimp is None else {"solimp": tuple(solimp)}
+
+
 def contact(draws: int = 4, held_out: int = 4, seed: int = 0, duration: float = 1.0, settle: float = 0.5,
-            approach: float = 0.2, length: float = 0.1, height: float = 0.005, timeconst: tuple = (0.005, 0.03)) -> Task:
+            approach: float = 0.2, length: float = 0.1, height: float = 0.005, timeconst: tuple = (0.005, 0.03),
+            solimp: tuple | None = None) -> Task:
     """Coming down onto the table of :func:`jaximp.scenario.wall` from 2 cm above it (over
     ``approach`` s), then pressing on it with 10 N while sliding ``length`` m along it in a random
     direction with the default move's turn (``duration`` s), then holding (``settle`` s). The
     table's height is off the reference's by up to ``height`` m and its contact time constant
     (stiffness) log-uniform in ``timeconst`` (s), per draw. Loss: RMS contact-force error (N) +
     0.1 x RMS position error (mm) + RMS orientation error (deg) + 100 x the torque's RMS change
-    per period + 10 x the torque-limit penalty. The table has MuJoCo's default ``solimp``, whose
-    force jumps at touchdown: gradient tuning then warns (see :data:`jaximp.scene.SOFT_ONSET_SOLIMP`)."""
+    per period + 10 x the torque-limit penalty. ``solimp``: the table's contact impedance; None
+    keeps MuJoCo's default, whose force jumps at touchdown (gradient tuning then warns); for
+    gradient tuning give :data:`jaximp.scene.SOFT_ONSET_SOLIMP`."""
     _check(draws, held_out, duration)
     base = _scenario.wall(duration=duration, settle=0.0)
     p0, R0, R1 = base.reference.position[0], base.reference.rotation[0], base.reference.rotation[-1]
@@ -180,7 +187,7 @@ def contact(draws: int = 4, held_out: int = 4, seed: int = 0, duration: float = 
         point = np.array(base.wall.point) + normal * rng.uniform(-height, height)
         solref = (float(np.exp(rng.uniform(*np.log(timeconst)))), base.wall.solref[1])
         return dataclasses.replace(base, reference=concatenate(*pieces), q0=q0,
-                                   wall=dataclasses.replace(base.wall, point=tuple(point), solref=solref))
+                                   wall=dataclasses.replace(base.wall, point=tuple(point), solref=solref, **_impedance(solimp)))
 
     train, test = _split(draw, draws, held_out, seed)
     objective = Objective(contact_force=1.0, position=0.1, orientation=1.0, torque_rate=100.0, torque_limit=10.0)
@@ -188,19 +195,19 @@ def contact(draws: int = 4, held_out: int = 4, seed: int = 0, duration: float = 
 
 
 def collision(draws: int = 4, held_out: int = 4, seed: int = 0, duration: float = 1.0,
-              depth: tuple = (0.03, 0.07), timeconst: tuple = (0.002, 0.01)) -> Task:
+              depth: tuple = (0.03, 0.07), timeconst: tuple = (0.002, 0.01), solimp: tuple | None = None) -> Task:
     """The default move (over ``duration`` s) into an unexpected wall across its path, the wall
     ``depth`` m (uniform) before the move's end and its contact time constant log-uniform in
     ``timeconst`` (s), per draw. Loss: 0.1 x peak contact force (N) + RMS position error (mm) + RMS
     orientation error (deg) + 100 x the torque's RMS change per period + 10 x the torque-limit
-    penalty."""
+    penalty. ``solimp``: the wall's contact impedance, as in :func:`contact`."""
     _check(draws, held_out, duration)
     base = _scenario.default(duration=duration)
     end = np.array(_scenario.END[:3])
 
     def draw(rng):
         wall = Wall(point=tuple(end - [rng.uniform(*depth), 0.0, 0.0]), normal=(-1.0, 0.0, 0.0),
-                    solref=(float(np.exp(rng.uniform(*np.log(timeconst)))), 1.0))
+                    solref=(float(np.exp(rng.uniform(*np.log(timeconst)))), 1.0), **_impedance(solimp))
         return dataclasses.replace(base, wall=wall)
 
     train, test = _split(draw, draws, held_out, seed)

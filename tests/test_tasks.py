@@ -44,6 +44,20 @@ def test_task_options_override_its_own(short_tasks, monkeypatch):
     assert seen["evaluate"]["objective"] is objective and seen["evaluate"]["actuator"] is task.actuator
 
 
+@pytest.mark.parametrize("name", ["contact", "collision"])
+def test_wall_tasks_take_a_contact_impedance(name):
+    """``solimp`` (the soft onset for gradients) changes every draw's wall and nothing else; a bad
+    one is refused when the task is built."""
+    build = tasks.TASKS[name]
+    plain, soft = build(draws=2, held_out=1, duration=0.2), build(draws=2, held_out=1, duration=0.2, solimp=jaximp.scene.SOFT_ONSET_SOLIMP)
+    for a, b in zip(plain.train + plain.held_out, soft.train + soft.held_out):
+        assert a.wall.solimp == (0.9, 0.95, 0.001, 0.5, 2.0) and b.wall.solimp == jaximp.scene.SOFT_ONSET_SOLIMP
+        assert (a.wall.point, a.wall.solref) == (b.wall.point, b.wall.solref)
+        np.testing.assert_array_equal(a.reference.position, b.reference.position)
+    with pytest.raises(JaximpError, match="solimp"):
+        build(draws=1, held_out=1, duration=0.2, solimp=(0.0, 0.95, 0.001, 0.5, 2.0))
+
+
 @pytest.mark.parametrize("name, index", [("contact", 1), ("payload", 1)])
 def test_evaluate_matches_simulate_and_the_objective(short_tasks, name, index):
     """Per-scenario walls and external forces reach evaluate's rows (the second scenario, not
