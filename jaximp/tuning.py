@@ -875,7 +875,9 @@ def tune(
     the three with 198); gradient descent was 3-4 % lower on the collision task with 12 and with
     contact-switched gains and in free space with 198 variable-impedance parameters, and its
     gains scored 10-15 % lower than CMA-ES's on held-out collision draws. CMA-ES also starts
-    sooner (less to compile).
+    sooner (less to compile). On the contact task with a soft onset
+    (:data:`jaximp.scene.SOFT_ONSET_SOLIMP`) gradient descent ended level with CMA-ES on 12 gains
+    and 21 % lower on contact-switched ones (README, "Tuning on a soft table").
 
     Args:
       scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their

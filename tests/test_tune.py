@@ -421,16 +421,20 @@ def test_restarted_starts_are_drawn_around_the_best_starts_best():
 def test_stalled_starts_restart_and_the_best_is_kept(planar, monkeypatch):
     """No step lowers the best loss by 99 % here (RESTART_AFTER 1, RESTART_GAIN 0.99), so from
     the second step on every start but the best restarts after each step; the best start never
-    does, so the gains returned score the lowest loss of the run (the program is the multi-start
-    test's, kept)."""
+    does, so the gains returned are those that scored the lowest loss of the run (the program is
+    the multi-start test's, kept). Checked on the run's own record of the gains, not by scoring
+    them again: the optimiser ends near the law's stability limit, where another program's float32
+    rounding moved this loss by 1 % (float64 by 2 %)."""
     monkeypatch.setattr(jaximp.tuning, "RESTART_AFTER", 1)
     monkeypatch.setattr(jaximp.tuning, "RESTART_GAIN", 0.99)
     sc = Scenario(planar, planar_reference(planar, 0.3), jaximp.Gains(K=[50] * 6, B=[5] * 6), q0=Q0)
     result = tune(sc, sc.gains, method="gradient", steps=6, scale_grid=False)
     starts = jaximp.tuning.DEFAULT_STARTS
     assert result.restarts >= 2 * (starts - 1)
-    scored = jaximp.evaluate(sc, result.gains)
-    assert float(np.ravel(scored)[0]) == pytest.approx(float(result.loss_history_all.min()), rel=1e-4)
+    best = int(np.argmin(result.loss_history))
+    assert result.loss_history[best] == result.loss_history_all.min()
+    np.testing.assert_allclose(result.gains.K, result.K_history[best], rtol=1e-5)
+    np.testing.assert_allclose(result.gains.B, result.B_history[best], rtol=1e-5)
 
 
 def test_tune_tunes_the_laws_other_gains_with_their_parameterisations(planar):
