@@ -75,9 +75,8 @@ class Problem:
             self.actuator = Actuator.realistic(sc.arm)
             self.box = param.Diagonal(K_bounds=(1.0, 1e5), B_bounds=(0.01, 1e4))
         else:
-            soft = name in SOFT_PROBLEMS
-            impedance = {"solimp": jaximp.scene.SOFT_ONSET_SOLIMP} if soft else {}
-            task = tasks.TASKS[name.removesuffix(SOFT) if soft else name](draws=4, held_out=HELD_OUT, **impedance)
+            impedance = {"solimp": jaximp.scene.SOFT_ONSET_SOLIMP} if name in SOFT_PROBLEMS else {}
+            task = tasks.TASKS[name.removesuffix(SOFT)](draws=4, held_out=HELD_OUT, **impedance)
             self.scenarios, self.gains0, self.held_out = list(task.train), task.gains, list(task.held_out)
             self.objective, self.actuator, self.box = task.objective, task.actuator, task.param
 
