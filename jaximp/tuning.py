@@ -140,11 +140,17 @@ METHODS = ("cmaes", "gradient", "cmaes+gradient")
 # realistic plant over 60 s (one seed), 0.5 and 1.0 ended level (0.361 and 0.361 on 12 diagonal
 # gains, 0.114 and 0.113 on 42 Cholesky parameters) but 1.0 was ahead at 15 s (0.43 against 1.32).
 DEFAULT_SIGMA = 1.0
-# From the scale grid's best the global search is done and CMA-ES refines: over 60 s, two seeds,
-# six rows of benchmarks/tuning.py run side by side, 0.5 ended 0.80x of 1.0's loss on 42 Cholesky
-# parameters of the default move, 0.89x on contact-switched gains (where 1.0 had stalled after the
-# grid) and within 1 % on the other four.
-GRID_SIGMA = 0.5
+# From the scale grid's best the global search is done and CMA-ES refines. Over 60 s, two seeds,
+# six rows of benchmarks/tuning.py side by side (2026-12-17), 0.5 ended 0.80x of 1.0's loss on 42
+# Cholesky parameters of the default move and 0.89x on contact-switched gains. From 0.5 on those
+# gains (population 256) the mean drifted into the bounds' flat sigmoid tails and the step size
+# grew (the candidates' spread from 0.49 to 9.5 in 20 generations), so CMA-ES's best stayed the
+# first generation's. 0.15 against 0.5 (2026-12-24, 60 s, 13 row-seeds, each row's program
+# compiled first): 0.79x and 0.92x on contact with contact-switched gains, 0.75x on it with a soft
+# onset, 0.88x on contact with 42 parameters, 0.96x on collision with 12; 1.05x and 1.14x on the
+# default move with 42, 1.03x on collision with contact-switched gains; within 1.6 % elsewhere
+# (0.96x over all, geometric mean; 0.25 lay between).
+GRID_SIGMA = 0.15
 # method="cmaes+gradient" leaves CMA-ES after this fraction of the run at the earliest. On free
 # space with 42 parameters (180 s) CMA-ES's best had levelled off by then, and the gradient took
 # it lower.
@@ -909,7 +915,7 @@ def tune(
       param: parameterisation (:mod:`jaximp.param`), default :class:`jaximp.param.Diagonal`.
       population, sigma: CMA-ES's candidates per generation (default
         :func:`default_population`: 256 up to 24 parameters, else 64) and initial step size in
-        the unconstrained values (default ``GRID_SIGMA``, 0.5, from the scale grid's best;
+        the unconstrained values (default ``GRID_SIGMA``, 0.15, from the scale grid's best;
         ``DEFAULT_SIGMA``, 1.0, from ``gains0`` with ``scale_grid=False``).
       scale_grid: start from a grid of common scales of ``gains0`` (default: unless ``gains0``
         holds a batch of starts): ``gains0``, and ``gains0`` with every stiffness scaled by one
