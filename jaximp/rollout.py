@@ -159,6 +159,22 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     return Carry(new_state, buffer, sensor, tau, law_state, F_ext, alive, diverged_step), sample
 
 
+def _linked(engine, carry: Carry, *inputs) -> Carry:
+    """``carry`` with an exact zero that depends on ``inputs`` added to its float leaves (of the
+    engine's state, to its q and dq: MJX's data has many fields the step passes through). JAX's
+    scan rules find which carries have tangents (and, under ``vmap``, a batch axis) by a fixpoint,
+    one pass over the step per link of the loop's chain that a zero initial carry hides (gains,
+    torque, delay buffer, motor, state, sensor: four linearisations of the step on the realistic
+    plant); linked to the inputs, every carry has them from the first pass. The zero is a
+    ``where``, so an infinite or NaN input leaves it zero."""
+    firsts = [jnp.ravel(x)[0] for x in jax.tree_util.tree_leaves(inputs)
+              if jnp.issubdtype(jnp.result_type(x), jnp.floating) and np.size(x)]
+    zero = jnp.where(False, sum(firsts), 0.0)
+    link = lambda x: x + zero.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
+    linked = jax.tree_util.tree_map(link, dataclasses.replace(carry, state=None))
+    return dataclasses.replace(linked, state=engine.with_state(carry.state, link(engine.q(carry.state)), link(engine.dq(carry.state))))
+
+
 def rollout(
     engine, config: SimConfig, reference, gains: control.Gains, q0, dq0, f_ext, *,
     checkpoint: bool = True, truncation: int | None = None,
@@ -184,7 +200,7 @@ def rollout(
     """
     time, position, rotation, velocity, acceleration = reference
     control.check_arm(config.law, engine.arm)
-    carry = initial_carry(engine, config, q0, dq0)
+    carry = _linked(engine, initial_carry(engine, config, q0, dq0), gains, q0, dq0, f_ext, position)
     rest = jnp.asarray(engine.arm.home, q0.dtype)
     key = jax.random.PRNGKey(config.actuator.seed)
 

@@ -480,14 +480,20 @@ def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
         staged = _compile.stage_derivatives_for(len(weight) // n_dev)
 
         def one_row(th, row, w, F_d):
-            with _compile.staged_derivatives(staged):
-                value, grads = jax.value_and_grad(row_loss)(th, F_d, row)
-            return w * value, jax.tree_util.tree_map(lambda g: w * g, grads)
+            return w * row_loss(th, F_d, row)
 
         rows = _devices.shard_batch(jax.vmap(one_row, in_axes=(0, 0, 0, None)), n_dev, (0, 0, 0, None))
-        values, grads = rows(jax.tree_util.tree_map(lambda a: a[row_start], th), row_inputs, weight, F_d)
-        per_start = lambda a: jax.ops.segment_sum(a, row_start, starts)  # noqa: E731
-        loss, grads = per_start(values), jax.tree_util.tree_map(per_start, grads)
+
+        # The gradient of the rows' summed loss is each start's (the rows are independent). Taken
+        # outside the rows' vmap, the rollout's loop is batched once, its reverse never: batching
+        # the reverse loop ran JAX's fixpoint over the whole reverse step twice (2.6 s extra).
+        def total(th):
+            values = rows(jax.tree_util.tree_map(lambda a: a[row_start], th), row_inputs, weight, F_d)
+            return jnp.sum(values), values
+
+        with _compile.staged_derivatives(staged):
+            (_, values), grads = jax.value_and_grad(total, has_aux=True)(th)
+        loss = jax.ops.segment_sum(values, row_start, starts)
 
         def apply(th, state, scale, grads):
             finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)]))

@@ -302,3 +302,22 @@ def test_gradient_through_the_realistic_plant(planar, x64):
     np.testing.assert_allclose(np.asarray(jax.jit(jax.grad(loss))(s)), fd, rtol=1e-4)
     quantized = jax.grad(lambda s: loss(s, dataclasses.replace(smooth, quantization=1e-4)))(s)
     assert np.all(np.isfinite(np.asarray(quantized))) and np.allclose(quantized, fd, rtol=0.2)
+
+
+@pytest.mark.parametrize("bad", [np.inf, np.nan])
+def test_the_initial_carrys_link_to_the_inputs_is_an_exact_zero(planar, bad):
+    """``rollout`` links its initial carry to the inputs (so that JAX's scan rules find its tangents
+    and batch axes in one pass) by adding a zero that stays zero for an infinite or NaN input:
+    the carry's values are unchanged, never NaN, with or without jit."""
+    from jaximp import rollout
+    from jaximp.engines import make_engine
+
+    config = rollout.SimConfig(actuator=jaximp.Actuator.realistic(planar))
+    engine = make_engine(planar, 1e-3, None, "auto")
+    q0 = jnp.asarray(Q0)
+    carry = rollout.initial_carry(engine, config, q0, jnp.zeros(2))
+    inputs = ((jnp.full(6, bad), jnp.ones(6)), q0, jnp.full((5, 6), bad))  # gains as the step's leaves
+    link = lambda *inputs: rollout._linked(engine, carry, *inputs)  # noqa: E731
+    for linked in (link(*inputs), jax.jit(link)(*inputs)):
+        for before, after in zip(jax.tree_util.tree_leaves(carry), jax.tree_util.tree_leaves(linked)):
+            np.testing.assert_array_equal(np.asarray(after), np.asarray(before))
