@@ -60,11 +60,17 @@ def staged(fn, token, *args, tangent=None):
                         unique[id(leaf)] = len(unique)
                         out_info["pick"].append(i)
                     out_info["where"].append((False, unique[id(leaf)]))
-        return [out_leaves[i] for i in out_info["pick"]]
+        picked = [out_leaves[i] for i in out_info["pick"]]
+        out_info.setdefault("shapes", [jax.ShapeDtypeStruct(jnp.shape(o), jnp.result_type(o)) for o in picked])
+        return picked
 
     xs = [leaves[i] for i in traced]
-    shapes = jax.eval_shape(inner, *xs)
-    zeros = lambda *_: [jax.lax.full(s.shape, 0, s.dtype) for s in shapes]  # noqa: E731
+
+    def result_shapes():
+        # Known from inner's first trace (lax.cond traces its true branch first); else traced for them.
+        return out_info["shapes"] if "shapes" in out_info else jax.eval_shape(inner, *xs)
+
+    zeros = lambda *_: [jax.lax.full(s.shape, 0, s.dtype) for s in result_shapes()]  # noqa: E731
 
     @jax.custom_jvp
     def run(token, *xs):
@@ -76,6 +82,7 @@ def staged(fn, token, *args, tangent=None):
     @run.defjvp
     def _(primals, tangents):
         token, *xs = primals
+        shapes = result_shapes()
         floats = [i for i, x in enumerate(xs) if inexact(x)]
         float_out = [i for i, s in enumerate(shapes) if inexact(s)]
 
