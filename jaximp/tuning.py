@@ -888,8 +888,9 @@ def tune(
     6 % lower on the collision task with 12 and with contact-switched gains and 2 % in free space
     with 198 variable-impedance parameters, and its gains scored 14-16 % lower than CMA-ES's on
     held-out collision draws. CMA-ES also starts sooner (less to compile). On the contact task with a soft onset
-    (:data:`jaximp.scene.SOFT_ONSET_SOLIMP`) gradient descent ended level with CMA-ES on 12 gains
-    and 5 % lower on contact-switched ones (README, "Tuning on a soft table").
+    (:data:`jaximp.scene.SOFT_ONSET_SOLIMP`) gradient descent ended level with CMA-ES on 12 gains,
+    3 % lower on contact-switched ones and 6 % lower on 198 variable-impedance parameters, 1.19x
+    behind on 42 (README, "Tuning on a soft table").
 
     Args:
       scenarios: one or several :class:`jaximp.scenario.Scenario` sharing an arm and scene (their
