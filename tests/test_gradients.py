@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 import jaximp
-from jaximp import scenario
+from jaximp import rollout, scenario
+from jaximp.engines import make_engine
 
 from finite_differences import central_difference
 from test_tune import Q0, planar_reference
@@ -309,9 +310,6 @@ def test_the_initial_carrys_link_to_the_inputs_is_an_exact_zero(planar, bad):
     """``rollout`` links its initial carry to the inputs (so that JAX's scan rules find its tangents
     and batch axes in one pass) by adding a zero that stays zero for an infinite or NaN input:
     the carry's values are unchanged, never NaN, with or without jit."""
-    from jaximp import rollout
-    from jaximp.engines import make_engine
-
     config = rollout.SimConfig(actuator=jaximp.Actuator.realistic(planar))
     engine = make_engine(planar, 1e-3, None, "auto")
     q0 = jnp.asarray(Q0)
