@@ -159,20 +159,40 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     return Carry(new_state, buffer, sensor, tau, law_state, F_ext, alive, diverged_step), sample
 
 
-def _linked(engine, carry: Carry, *inputs) -> Carry:
-    """``carry`` with an exact zero that depends on ``inputs`` added to its float leaves (of the
-    engine's state, to its q and dq: MJX's data has many fields the step passes through). JAX's
-    scan rules find which carries have tangents (and, under ``vmap``, a batch axis) by a fixpoint,
-    one pass over the step per link of the loop's chain that a zero initial carry hides (gains,
-    torque, delay buffer, motor, state, sensor: four linearisations of the step on the realistic
-    plant); linked to the inputs, every carry has them from the first pass. The zero is a
-    ``where``, so an infinite or NaN input leaves it zero."""
-    firsts = [jnp.ravel(x)[0] for x in jax.tree_util.tree_leaves(inputs)
+def _exact_zero(*trees):
+    """A scalar zero that depends on the first entry of every float leaf of ``trees``: a
+    ``where``, so an infinite or NaN entry leaves it zero."""
+    firsts = [jnp.ravel(x)[0] for x in jax.tree_util.tree_leaves(trees)
               if jnp.issubdtype(jnp.result_type(x), jnp.floating) and np.size(x)]
-    zero = jnp.where(False, sum(firsts), 0.0)
-    link = lambda x: x + zero.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
-    linked = jax.tree_util.tree_map(link, dataclasses.replace(carry, state=None))
-    return dataclasses.replace(linked, state=engine.with_state(carry.state, link(engine.q(carry.state)), link(engine.dq(carry.state))))
+    return jnp.where(False, sum(firsts), 0.0)
+
+
+def _plus(zero, x):
+    """``x`` made to depend on ``zero`` and equal to it: a float plus the zero (so tangents and
+    cotangents flow through it), any other leaf selected by it (so it shares its batch axis)."""
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        return x + zero.astype(x.dtype)
+    return jnp.where(zero == 0, x, x)
+
+
+def _carried(engine, carry: Carry) -> list:
+    """The carry's leaves that the links below touch: of the engine's state its q and dq (MJX's
+    data has many fields the step passes through), every other leaf."""
+    return [engine.q(carry.state), engine.dq(carry.state), *jax.tree_util.tree_leaves(dataclasses.replace(carry, state=None))]
+
+
+def _linked(engine, carry: Carry, *inputs) -> Carry:
+    """``carry`` with an exact zero that depends on ``inputs`` (:func:`_exact_zero`) added to its
+    leaves (:func:`_carried`). JAX's scan rules find which carries have tangents (and, under
+    ``vmap``, a batch axis) by a fixpoint, one pass over the step per link of the loop's chain that
+    a zero initial carry hides (gains, torque, delay buffer, motor, state, sensor: four
+    linearisations of the step on the realistic plant), and one more batching pass for the
+    divergence flags, which start as constants; linked to the inputs, every carry has them from the
+    first pass."""
+    zero = _exact_zero(inputs)
+    linked = jax.tree_util.tree_map(lambda x: _plus(zero, x), dataclasses.replace(carry, state=None))
+    return dataclasses.replace(linked, state=engine.with_state(carry.state, _plus(zero, engine.q(carry.state)),
+                                                                _plus(zero, engine.dq(carry.state))))
 
 
 def rollout(
@@ -225,6 +245,11 @@ def rollout(
     # A schedule's rows are scanned with the reference, so each period's gradient is its own.
     inputs = (jnp.arange(T), (position, rotation, velocity, acceleration), f_ext, (gains.K, gains.B) if scheduled else None)
     final, samples = jax.lax.scan(body, carry, inputs)
+    # The final carry linked to the samples, as the initial one to the inputs: under ``vmap`` of
+    # a gradient its cotangent then starts batched, and the reverse loop is batched in one pass
+    # instead of two (0.6-0.8 s of the trace on the PUMA).
+    tail = _exact_zero(_carried(engine, final))
+    samples = {name: _plus(tail, x) for name, x in samples.items()}
     # The condition number from the stacked Jacobians, once per run (one batched SVD, never in
     # the step; dropped by XLA where nothing reads it).
     samples["cond_J"] = condition_number(samples.pop("J"))
