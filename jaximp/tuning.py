@@ -883,10 +883,10 @@ def tune(
     "Tuning benchmark", 60 s, both methods from the same scale grid): CMA-ES through batched
     rollouts, its first generation a grid of common stiffness and damping scales, ended lowest
     on 10 of 13 problems (gradient descent, with restarts, ended 1.01-1.05x above it on four of
-    the five with 12 gains, 1.26x on contact with contact-switched gains, 1.02-1.5x on the three
-    with 42 parameters and 1.04-1.09x on two of the three with 198); gradient descent was 3 % and
-    6 % lower on the collision task with 12 and with contact-switched gains and 2 % in free space
-    with 198 variable-impedance parameters, and its gains scored 14-16 % lower than CMA-ES's on
+    the five with 12 gains, 1.12x on contact with contact-switched gains, 1.00-1.42x on the three
+    with 42 parameters and 1.03-1.05x on two of the three with 198); gradient descent was 4 % and
+    6 % lower on the collision task with 12 and with contact-switched gains and 6 % in free space
+    with 198 variable-impedance parameters, and its gains scored 15-16 % lower than CMA-ES's on
     held-out collision draws. CMA-ES also starts sooner (less to compile). On the contact task with a soft onset
     (:data:`jaximp.scene.SOFT_ONSET_SOLIMP`) gradient descent ended level with CMA-ES on 12 gains,
     3 % lower on contact-switched ones and 6 % lower on 198 variable-impedance parameters, 1.19x
