@@ -175,10 +175,10 @@ def _plus(zero, x):
     return jnp.where(zero == 0, x, x)
 
 
-def _carried(engine, carry: Carry) -> list:
-    """The carry's leaves that the links below touch: of the engine's state its q and dq (MJX's
-    data has many fields the step passes through), every other leaf."""
-    return [engine.q(carry.state), engine.dq(carry.state), *jax.tree_util.tree_leaves(dataclasses.replace(carry, state=None))]
+def _carried(engine, carry: Carry) -> tuple:
+    """``(q, dq, rest)``: the carry's parts that the links below touch, of the engine's state its
+    q and dq (MJX's data has many fields the step passes through), and the rest of the carry."""
+    return engine.q(carry.state), engine.dq(carry.state), dataclasses.replace(carry, state=None)
 
 
 def _linked(engine, carry: Carry, *inputs) -> Carry:
@@ -190,9 +190,8 @@ def _linked(engine, carry: Carry, *inputs) -> Carry:
     divergence flags, which start as constants; linked to the inputs, every carry has them from the
     first pass."""
     zero = _exact_zero(inputs)
-    linked = jax.tree_util.tree_map(lambda x: _plus(zero, x), dataclasses.replace(carry, state=None))
-    return dataclasses.replace(linked, state=engine.with_state(carry.state, _plus(zero, engine.q(carry.state)),
-                                                                _plus(zero, engine.dq(carry.state))))
+    q, dq, rest = jax.tree_util.tree_map(lambda x: _plus(zero, x), _carried(engine, carry))
+    return dataclasses.replace(rest, state=engine.with_state(carry.state, q, dq))
 
 
 def rollout(
