@@ -168,8 +168,8 @@ def _exact_zero(*trees):
 
 
 def _plus(zero, x):
-    """``x`` made to depend on ``zero`` and equal to it: a float plus the zero (so tangents and
-    cotangents flow through it), any other leaf selected by it (so it shares its batch axis)."""
+    """``x``, unchanged in value, made to depend on ``zero``: a float plus the zero (so tangents
+    and cotangents flow through it), any other leaf selected by it (so it shares its batch axis)."""
     if jnp.issubdtype(x.dtype, jnp.floating):
         return x + zero.astype(x.dtype)
     return jnp.where(zero == 0, x, x)
