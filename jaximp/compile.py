@@ -135,14 +135,42 @@ def derivatives_staged() -> bool:
 
 
 @contextlib.contextmanager
-def staged_derivatives(on: bool):
-    """Stage (``True``) or not (``False``) the derivatives of pieces traced in this block."""
-    before = getattr(_state, "staged", None)
-    _state.staged = bool(on)
+def _chosen(name: str, on: bool):
+    """A tracing choice ``name`` set to ``on`` for the block (this thread's; nested blocks restore it)."""
+    before = getattr(_state, name, None)
+    setattr(_state, name, bool(on))
     try:
         yield
     finally:
-        _state.staged = before
+        setattr(_state, name, before)
+
+
+def staged_derivatives(on: bool):
+    """Stage (``True``) or not (``False``) the derivatives of pieces traced in this block."""
+    return _chosen("staged", on)
+
+
+# Below this many rows per device a step with sensors observes the true and the measured state
+# as one vmapped pair (jaximp.rollout): half the observation's kernels, for a step's arithmetic
+# that grows by a ninth (the measured state's mass matrix, which the law does not read). Measured
+# on the realistic PUMA, T = 1000, f32, 2 cores, the pair against two observations: forward 0.43x
+# the time at 1 row, 0.76x at 64, level at 128, 1.1-1.35x at 256-512; gradients 0.7x at 1
+# row, 0.85-0.9x at 64, traced and compiled about a quarter sooner.
+PAIRED_BELOW_ROWS = 128
+
+
+def observations_paired() -> bool:
+    """Whether a step with sensors traced now observes the true and the measured state as one
+    pair: inside :func:`paired_observations`, what that says; otherwise yes (one run, a gradient,
+    a user's own ``vmap``)."""
+    chosen = getattr(_state, "paired", None)
+    return True if chosen is None else chosen
+
+
+def paired_observations(on: bool):
+    """Pair (``True``) or not (``False``) the observations of steps traced in this block; the
+    batched entry points choose by rows per device (:data:`PAIRED_BELOW_ROWS`)."""
+    return _chosen("paired", on)
 
 
 @contextlib.contextmanager

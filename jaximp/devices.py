@@ -13,6 +13,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
+from jaximp import compile as _compile
 from jaximp.errors import JaximpError
 
 
@@ -63,9 +64,17 @@ def shard_batch(fn, n_devices: int, in_axes: tuple):
     """``fn``, a function batched along axis 0 of the arguments whose ``in_axes`` entry is 0 (the
     others are shared), run with that axis split over the first ``n_devices`` devices (unchanged
     for one). The batch must be a multiple of ``n_devices``; outputs are batched along axis 0."""
-    if n_devices == 1:
-        return fn
-    mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
-    specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
-    # A rollout's scan carry mixes batched and unbatched values; skip the varying-axes check.
-    return jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
+    if n_devices > 1:
+        mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
+        specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
+        # A rollout's scan carry mixes batched and unbatched values; skip the varying-axes check.
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
+
+    def batched(*args):
+        # The step's tracing choices that depend on the rows each device runs.
+        leaves = jax.tree_util.tree_leaves([arg for arg, axis in zip(args, in_axes) if axis == 0])
+        rows = leaves[0].shape[0] // n_devices if leaves else 1
+        with _compile.paired_observations(rows < _compile.PAIRED_BELOW_ROWS):
+            return fn(*args)
+
+    return batched

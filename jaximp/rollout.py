@@ -22,8 +22,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaximp import actuator as act
+from jaximp import compile as _compile
 from jaximp import control, kinematics, model_files, scene
 from jaximp.errors import JaximpError
+from jaximp.linalg import is_constant
 from jaximp.observation import Needs, condition_number
 from jaximp.result import Result
 from jaximp.schedule import ContactGains, GainSchedule
@@ -104,12 +106,17 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     token = k >= 0
     actuator = config.actuator
     period = engine.dt * config.substeps
-    obs, work = engine.observe(carry.state, needs, token)
     sensor = carry.sensor
     if actuator.measured:
-        q_meas, dq_meas, sensor = act.measure(actuator, key, k, obs.qpos, obs.qvel, carry.sensor, period)
-        seen, _ = engine.observe(engine.with_state(carry.state, q_meas, dq_meas), needs, token)
+        q_meas, dq_meas, sensor = act.measure(actuator, key, k, engine.q(carry.state), engine.dq(carry.state),
+                                              carry.sensor, period)
+        measured = engine.with_state(carry.state, q_meas, dq_meas)
+        if _compile.observations_paired():
+            obs, work, seen = _observe_both(engine, carry.state, measured, needs, token)
+        else:
+            (obs, work), (seen, _) = engine.observe(carry.state, needs, token), engine.observe(measured, needs, token)
     else:
+        obs, work = engine.observe(carry.state, needs, token)
         seen = obs
     model = arm.mj_model
     law_state = control.advance_state(config.law, gains, carry.law, seen, ref, carry.force, period, servo, token)
@@ -157,6 +164,31 @@ def step(engine, config: SimConfig, key, rest, gains: control.Gains, carry: Carr
     )
     law_state = jnp.where(alive, law_state, carry.law)
     return Carry(new_state, buffer, sensor, tau, law_state, F_ext, alive, diverged_step), sample
+
+
+def _observe_both(engine, state, measured, needs, token):
+    """``(obs, work, seen)``: the engine's observation and work at the true ``state`` and what the
+    law sees at the ``measured`` one, as one observation vmapped over the pair: half the kernels
+    of two and one trace instead of two, for the arithmetic of what only one of them needs
+    (:data:`jaximp.compile.PAIRED_BELOW_ROWS` says when that pays). Python numbers among the
+    results (a model's zeros and ones) stay numbers, so they keep folding."""
+    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), state, measured)
+    info = {}
+
+    def observe(s):
+        leaves, info["tree"] = jax.tree_util.tree_flatten(engine.observe(s, needs, token))
+        info["numbers"] = {i: leaf for i, leaf in enumerate(leaves) if is_constant(leaf)}
+        return [leaf for i, leaf in enumerate(leaves) if i not in info["numbers"]]
+
+    traced = jax.vmap(observe)(pair)
+
+    def element(i):
+        arrays = iter(traced)
+        leaves = [info["numbers"][j] if j in info["numbers"] else next(arrays)[i] for j in range(info["tree"].num_leaves)]
+        return jax.tree_util.tree_unflatten(info["tree"], leaves)
+
+    (obs, work), (seen, _) = element(0), element(1)
+    return obs, work, seen
 
 
 def _exact_zero(*trees):

@@ -154,3 +154,54 @@ def test_friction_dissipates_energy_and_per_joint_values_are_checked(planar):
     assert np.all(np.diff(rubbing) < 0) and rubbing[-1] < 0.9 * free[-1]
     with pytest.raises(JaximpError, match="coulomb has 3 values for 2 joints"):
         run(Actuator(coulomb=(1.0, 1.0, 1.0)))
+
+
+@pytest.mark.parametrize("engine", ["chain", "mjx"])
+def test_paired_observations_give_the_run_and_gradient_of_two_apart(planar, x64, engine, monkeypatch):
+    """With sensors, a step observes the true and the measured state as one vmapped pair (one
+    trace of the engine's observation) or apart (jaximp.compile.paired_observations): the same
+    run and the same gradient either way, float64."""
+    from test_tune import Q0, planar_reference
+
+    from jaximp import compile as _compile
+    from jaximp import rollout
+    from jaximp.engines import make_engine
+    from jaximp.simulate import make_config, prepare_inputs
+
+    config = make_config(actuator=Actuator.realistic(planar, noise_q=1e-4, coulomb=0.05), engine=engine)
+    ref, q0, dq0, f_ext, dt = prepare_inputs(planar, planar_reference(planar, 0.06), Q0, None, None, None)
+    eng = make_engine(planar, dt, None, engine)
+    gains = jaximp.Gains(K=jnp.array([300.0, 300, 300, 10, 10, 10]), B=jnp.array([20.0, 20, 20, 1, 1, 1]))
+    observed = []
+    observe = type(eng).observe
+    monkeypatch.setattr(type(eng), "observe", lambda self, *a, **k: observed.append(1) or observe(self, *a, **k))
+
+    def run(paired):
+        def loss(K):
+            r = rollout.rollout(eng, config, ref, jaximp.Gains(K=K, B=gains.B), q0, dq0, f_ext)
+            return jnp.mean(jnp.sum(r.e ** 2, -1)), r.tau
+
+        observed.clear()
+        with _compile.paired_observations(paired):
+            fn = jax.jit(jax.value_and_grad(loss, has_aux=True))
+            (value, tau), grad = fn(gains.K)
+        return observed.count(1), value, tau, grad
+
+    calls_paired, *paired = run(True)
+    calls_apart, *apart = run(False)
+    assert calls_paired * 2 == calls_apart
+    for a, b in zip(paired, apart):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+    assert np.all(np.isfinite(paired[2])) and np.any(paired[2] != 0)
+
+
+def test_batched_programs_pair_observations_below_a_number_of_rows():
+    from jaximp import compile as _compile
+    from jaximp import devices
+
+    seen = []
+    fn = devices.shard_batch(lambda x, y: seen.append(_compile.observations_paired()) or x + y, 1, (0, None))
+    rows = _compile.PAIRED_BELOW_ROWS
+    for n in (1, rows - 1, rows):
+        jax.eval_shape(fn, jnp.zeros((n, 2)), jnp.zeros(2))
+    assert seen == [True, True, False] and _compile.observations_paired()
