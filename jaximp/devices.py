@@ -60,10 +60,13 @@ def count(devices: int | None) -> int:
     return int(n)
 
 
-def shard_batch(fn, n_devices: int, in_axes: tuple):
+def shard_batch(fn, n_devices: int, in_axes: tuple, paired: bool | None = None):
     """``fn``, a function batched along axis 0 of the arguments whose ``in_axes`` entry is 0 (the
     others are shared), run with that axis split over the first ``n_devices`` devices (unchanged
-    for one). The batch must be a multiple of ``n_devices``; outputs are batched along axis 0."""
+    for one). The batch must be a multiple of ``n_devices``; outputs are batched along axis 0.
+    ``paired``: whether its steps observe the true and the measured state as one pair
+    (:func:`jaximp.compile.paired_observations`); by default below
+    :data:`jaximp.compile.PAIRED_BELOW_ROWS` rows per device."""
     if n_devices > 1:
         mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
         specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes)
@@ -74,7 +77,7 @@ def shard_batch(fn, n_devices: int, in_axes: tuple):
         # The step's tracing choices that depend on the rows each device runs.
         leaves = jax.tree_util.tree_leaves([arg for arg, axis in zip(args, in_axes) if axis == 0])
         rows = leaves[0].shape[0] // n_devices if leaves else 1
-        with _compile.paired_observations(rows < _compile.PAIRED_BELOW_ROWS):
+        with _compile.paired_observations(rows < _compile.PAIRED_BELOW_ROWS if paired is None else paired):
             return fn(*args)
 
     return batched

@@ -482,7 +482,9 @@ def _descent_program(row_loss: _RowLoss, optimizer, starts: int, n_dev: int):
         def one_row(th, row, w, F_d):
             return w * row_loss(th, F_d, row)
 
-        rows = _devices.shard_batch(jax.vmap(one_row, in_axes=(0, 0, 0, None)), n_dev, (0, 0, 0, None))
+        # Observations paired only with staged derivatives: with plain ones (up to 47 rows) the
+        # paired step ran slower (README, "One observation for the true and the measured state").
+        rows = _devices.shard_batch(jax.vmap(one_row, in_axes=(0, 0, 0, None)), n_dev, (0, 0, 0, None), paired=staged)
 
         # The gradient of the rows' summed loss is each start's (the rows are independent). Taken
         # outside the rows' vmap, the rollout's loop is batched once, its reverse never: batching

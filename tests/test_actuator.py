@@ -204,4 +204,6 @@ def test_batched_programs_pair_observations_below_a_number_of_rows():
     rows = _compile.PAIRED_BELOW_ROWS
     for n in (1, rows - 1, rows):
         jax.eval_shape(fn, jnp.zeros((n, 2)), jnp.zeros(2))
-    assert seen == [True, True, False] and _compile.observations_paired()
+    forced = devices.shard_batch(lambda x, y: seen.append(_compile.observations_paired()) or x + y, 1, (0, None), paired=False)
+    jax.eval_shape(forced, jnp.zeros((1, 2)), jnp.zeros(2))
+    assert seen == [True, True, False, False] and _compile.observations_paired()
