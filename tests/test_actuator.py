@@ -185,7 +185,7 @@ def test_paired_observations_give_the_run_and_gradient_of_two_apart(planar, x64,
         with _compile.paired_observations(paired):
             fn = jax.jit(jax.value_and_grad(loss, has_aux=True))
             (value, tau), grad = fn(gains.K)
-        return observed.count(1), value, tau, grad
+        return len(observed), value, tau, grad
 
     calls_paired, *paired = run(True)
     calls_apart, *apart = run(False)
