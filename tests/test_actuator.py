@@ -156,11 +156,11 @@ def test_friction_dissipates_energy_and_per_joint_values_are_checked(planar):
         run(Actuator(coulomb=(1.0, 1.0, 1.0)))
 
 
-@pytest.mark.parametrize("engine", ["chain", "mjx"])
-def test_paired_observations_give_the_run_and_gradient_of_two_apart(planar, x64, engine, monkeypatch):
+@pytest.mark.parametrize("engine, wall", [("chain", False), ("mjx", False), ("chain", True)])
+def test_paired_observations_give_the_run_and_gradient_of_two_apart(planar, x64, engine, wall, monkeypatch):
     """With sensors, a step observes the true and the measured state as one vmapped pair (one
     trace of the engine's observation) or apart (jaximp.compile.paired_observations): the same
-    run and the same gradient either way, float64."""
+    run and the same gradient either way, float64, in free space and against a wall."""
     from test_tune import Q0, planar_reference
 
     from jaximp import compile as _compile
@@ -169,8 +169,12 @@ def test_paired_observations_give_the_run_and_gradient_of_two_apart(planar, x64,
     from jaximp.simulate import make_config, prepare_inputs
 
     config = make_config(actuator=Actuator.realistic(planar, noise_q=1e-4, coulomb=0.05), engine=engine)
-    ref, q0, dq0, f_ext, dt = prepare_inputs(planar, planar_reference(planar, 0.06), Q0, None, None, None)
-    eng = make_engine(planar, dt, None, engine)
+    reference = planar_reference(planar, 0.06)
+    ref, q0, dq0, f_ext, dt = prepare_inputs(planar, reference, Q0, None, None, None)
+    # With a wall halfway along the move, across it: the step's contact rows come from the pair.
+    start, end = np.asarray(reference.position[0]), np.asarray(reference.position[-1])
+    plane = jaximp.Wall(point=(start + end) / 2, normal=(start - end) / np.linalg.norm(start - end)) if wall else None
+    eng = make_engine(planar, dt, plane, engine)
     gains = jaximp.Gains(K=jnp.array([300.0, 300, 300, 10, 10, 10]), B=jnp.array([20.0, 20, 20, 1, 1, 1]))
     observed = []
     observe = type(eng).observe
@@ -179,20 +183,21 @@ def test_paired_observations_give_the_run_and_gradient_of_two_apart(planar, x64,
     def run(paired):
         def loss(K):
             r = rollout.rollout(eng, config, ref, jaximp.Gains(K=K, B=gains.B), q0, dq0, f_ext)
-            return jnp.mean(jnp.sum(r.e ** 2, -1)), r.tau
+            return jnp.mean(jnp.sum(r.e ** 2, -1)), (r.tau, r.F_ext)
 
         observed.clear()
         with _compile.paired_observations(paired):
             fn = jax.jit(jax.value_and_grad(loss, has_aux=True))
-            (value, tau), grad = fn(gains.K)
-        return len(observed), value, tau, grad
+            (value, (tau, force)), grad = fn(gains.K)
+        return len(observed), value, tau, force, grad
 
     calls_paired, *paired = run(True)
     calls_apart, *apart = run(False)
     assert calls_paired * 2 == calls_apart
     for a, b in zip(paired, apart):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
-    assert np.all(np.isfinite(paired[2])) and np.any(paired[2] != 0)
+    assert np.all(np.isfinite(paired[3])) and np.any(paired[3] != 0)
+    assert np.any(paired[2] != 0) == wall
 
 
 def test_batched_programs_pair_observations_below_a_number_of_rows():
