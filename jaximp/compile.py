@@ -152,7 +152,8 @@ def staged_derivatives(on: bool):
 
 # Below this many rows per device a step with sensors observes the true and the measured state
 # as one vmapped pair (jaximp.rollout): half the observation's kernels, for a step's arithmetic
-# that grows by a ninth (the measured state's mass matrix, which the law does not read). Measured
+# that grows by an eighth to a fifth (four fifths of it the measured state's mass matrix, which
+# only the "full" law reads; README, "One observation for the true and the measured state"). Measured
 # on the realistic PUMA, T = 1000, f32, 2 cores, the pair against two observations: forward 0.37-0.43x
 # the time at 1 row, 0.64-0.76x at 64, level at 128, 1.1-1.35x at 256-512; gradients 0.6-0.7x
 # at 1 row, 0.85-0.9x at 64 (staged) but 1.05-1.32x at 32 (plain; tune pairs only staged ones);
