@@ -17,15 +17,12 @@ import shutil
 import warnings
 from pathlib import Path
 
-import matplotlib
+import matplotlib.animation as mpl_animation
+import mujoco
+import numpy as np
+from matplotlib.figure import Figure  # not through pyplot: no backend set, no window (as jaximp.plots)
 
-matplotlib.use("Agg")
-import matplotlib.animation as mpl_animation  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from jaximp.errors import JaximpError  # noqa: E402
+from jaximp.errors import JaximpError
 
 SUFFIXES = (".gif", ".mp4")
 # Box edges as pairs of corner indices (corners numbered by the bits of (x, y, z) signs).
@@ -162,7 +159,7 @@ def animate(results, arm, *, fps: float = 25.0, speed: float = 1.0, titles=None,
 
     # Line widths in points for a link's diameter in metres (the panel spans 2 half metres).
     points_per_m = 0.6 * size * 72 / (2 * half)
-    fig = plt.figure(figsize=(size * len(runs), size), dpi=dpi)
+    fig = Figure(figsize=(size * len(runs), size), dpi=dpi)
     panels = []
     for i, (r, title) in enumerate(zip(runs, titles)):
         ax = fig.add_subplot(1, len(runs), i + 1, projection="3d")
@@ -222,7 +219,6 @@ def save(anim, path, fps: float | None = None) -> Path:
         raise JaximpError(f"cannot write an animation as {path.suffix!r}; use one of {', '.join(SUFFIXES)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     anim.save(path, writer=writer)
-    plt.close(anim._fig)
     return path
 
 
@@ -236,7 +232,6 @@ def save_frame(anim, k: int, path, dpi: int | None = None) -> Path:
 def show(anim):
     """The animation as an inline player for a notebook (a JavaScript animation in HTML)."""
     html = anim.to_jshtml()
-    plt.close(anim._fig)
     try:
         from IPython.display import HTML
     except ImportError:

@@ -1,4 +1,4 @@
-"""The original's six standard figures, and a 3D path plot, with matplotlib (Agg backend).
+"""The original's six standard figures, and a 3D path plot, as matplotlib figures.
 
 Never imported by the numerical core. Each function takes a :class:`jaximp.Result` (NumPy or
 JAX arrays) and returns a ``matplotlib.figure.Figure``; :func:`save_standard_figures` writes all
@@ -9,11 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+# Figures made directly, not through pyplot: importing sets no backend and opens no window, and a
+# sweep's figures are freed with their references (display them in a notebook, or savefig).
+from matplotlib.figure import Figure
 
 POSE_LABELS = ["x (m)", "y (m)", "z (m)", "roll (deg)", "pitch (deg)", "yaw (deg)"]
 TWIST_LABELS = ["vx (m/s)", "vy (m/s)", "vz (m/s)", "wx (rad/s)", "wy (rad/s)", "wz (rad/s)"]
@@ -31,7 +30,8 @@ def _angles_deg(pose):
 
 
 def _grid(title, rows, cols, figsize=(12, 7)):
-    fig, axes = plt.subplots(rows, cols, figsize=figsize, sharex=True, squeeze=False)
+    fig = Figure(figsize=figsize)
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     fig.suptitle(title)
     return fig, axes
 
@@ -124,7 +124,7 @@ def gains_and_force(result, gains):
     r = _np(result)
     K, B = (np.asarray(m) for m in gains.matrices())
     F_d = np.asarray(gains.F_d)
-    fig = plt.figure(figsize=(12, 7))
+    fig = Figure(figsize=(12, 7))
     fig.suptitle("2-3 Impedance settings and external wrench")
     names = ["x", "y", "z", "rx", "ry", "rz"]
     for k, (mat, title) in enumerate([(K, "stiffness K (N/m, N m/rad)"), (B, "damping B (N s/m, N m s/rad)")]):
@@ -149,7 +149,7 @@ def gains_and_force(result, gains):
 def path_3d(result, arrow_every: int = 250):
     """End-effector path in 3D, desired and actual, with the external force drawn as arrows."""
     r = _np(result)
-    fig = plt.figure(figsize=(8, 7))
+    fig = Figure(figsize=(8, 7))
     ax = fig.add_subplot(projection="3d")
     ax.plot(*r.x_d[:, :3].T, "--", label="desired")
     ax.plot(*r.x[:, :3].T, label="actual")
@@ -184,7 +184,8 @@ def sweep_heatmaps(table, K_values, B_values, K_label="K scale", B_label="B scal
     """
     nK, nB = len(K_values), len(B_values)
     div = np.asarray(table.diverged).reshape(nK, nB)
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    fig = Figure(figsize=(16, 4.8))
+    axes = fig.subplots(1, 3)
     panels = [
         (np.asarray(table.metrics["rms_position_error"]).reshape(nK, nB) * 1e3, "RMS position error (mm)", True),
         (np.asarray(table.metrics["peak_torque"]).reshape(nK, nB), "peak joint torque (N m)", True),
@@ -216,7 +217,8 @@ def pareto_front(table, x="rms_torque", y="rms_position_error"):
     xs, ys = np.asarray(table.metrics[x])[stable], np.asarray(table.metrics[y])[stable]
     order = np.argsort(xs)
     front = order[ys[order] <= np.minimum.accumulate(ys[order])]
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig = Figure(figsize=(7, 5))
+    ax = fig.subplots()
     ax.loglog(xs, ys * 1e3, ".", color="0.7", ms=3, label="settings")
     ax.loglog(xs[front], ys[front] * 1e3, "o-", color="C3", ms=4, label="Pareto front")
     ax.set_xlabel(f"{x} (N m)")
@@ -234,7 +236,8 @@ def loss_curve(tuned):
     Example:
       >>> loss_curve(tune(sc, sc.gains, steps=50))   # doctest: +SKIP
     """
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
     ax.semilogy(np.arange(1, tuned.steps + 1), tuned.loss_history, label="loss")
     ax.semilogy(np.arange(1, tuned.steps + 1), np.minimum.accumulate(tuned.loss_history), "--", label="best so far")
     if tuned.grad_norm_history is not None:
@@ -253,7 +256,8 @@ def loss_curve(tuned):
 
 def gain_history(tuned):
     """Diagonal K and B per tuning step."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig = Figure(figsize=(12, 4.5))
+    axes = fig.subplots(1, 2)
     names = ["x", "y", "z", "rx", "ry", "rz"]
     for ax, hist, title in ((axes[0], tuned.K_history, "stiffness K (N/m, N m/rad)"), (axes[1], tuned.B_history, "damping B (N s/m, N m s/rad)")):
         for i in range(6):
@@ -270,7 +274,8 @@ def gain_history(tuned):
 def before_after(before, after):
     """Position error norm and joint torques with the initial and the tuned gains."""
     b, a = _np(before), _np(after)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    fig = Figure(figsize=(10, 6.5))
+    axes = fig.subplots(2, 1, sharex=True)
     axes[0].semilogy(b.time, 1e3 * np.linalg.norm(b.e[:, :3], axis=1) + 1e-9, label="before")
     axes[0].semilogy(a.time, 1e3 * np.linalg.norm(a.e[:, :3], axis=1) + 1e-9, label="after")
     axes[0].set_ylabel("|position error| (mm)")
@@ -310,6 +315,5 @@ def save_standard_figures(result, gains, out_dir, dpi: int = 100) -> list[Path]:
     for name, fig in figures.items():
         path = out / f"{name}.png"
         fig.savefig(path, dpi=dpi)
-        plt.close(fig)
         paths.append(path)
     return paths

@@ -24,3 +24,26 @@ def test_3d_path_has_equal_axis_scales():
     np.testing.assert_allclose(spans, spans[0])
     assert spans[0] >= 0.2
     assert ax.get_xlim()[0] <= 0.45 + 1e-9 and ax.get_xlim()[1] >= 0.65 - 1e-9
+
+
+def test_importing_the_drawing_modules_leaves_the_users_backend_and_pyplot_alone():
+    """A notebook's or desktop session's backend stays as the user set it, and jaximp's figures
+    and animations are not pyplot's (no window, no double display, freed with their references)."""
+    import subprocess
+    import sys
+
+    code = """
+import matplotlib
+matplotlib.use("svg")
+import matplotlib.pyplot as plt
+import numpy as np, types
+from jaximp import animation, plots
+assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
+t = np.linspace(0, 1, 11)
+run = types.SimpleNamespace(time=t, x=np.zeros((11, 6)), x_d=np.zeros((11, 6)), F_ext=np.zeros((11, 6)))
+figures = [plots.path_3d(run), plots.pose(run)]
+assert plt.get_fignums() == [], plt.get_fignums()
+print("OK")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip().endswith("OK"), out.stdout + out.stderr[-2000:]
