@@ -49,8 +49,7 @@ import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
 import jaximp  # noqa: E402
-from jaximp import Actuator, param, sampling, scenario, tasks  # noqa: E402
-from jaximp.objectives import Objective  # noqa: E402
+from jaximp import Actuator, objectives, param, sampling, scenario, tasks  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 BATCH = 256
@@ -71,7 +70,7 @@ class Problem:
         if name == "default":
             sc = scenario.default()
             self.scenarios, self.gains0, self.held_out = [sc], sc.gains, None
-            self.objective = Objective(position=1.0, orientation=1.0, torque_limit=10.0)
+            self.objective = objectives.DEFAULT  # tune's own default: what a user gets
             self.actuator = Actuator.realistic(sc.arm)
             self.box = param.Diagonal(K_bounds=(1.0, 1e5), B_bounds=(0.01, 1e4))
         else:

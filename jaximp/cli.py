@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -202,7 +203,7 @@ def _tune(args) -> int:
 
     from jaximp import metrics, optim, param, plots, scenario, tasks
     from jaximp.actuator import Actuator
-    from jaximp.objectives import Objective
+    from jaximp.objectives import DEFAULT as objective_default
     from jaximp.tuning import tune
 
     task = None
@@ -223,7 +224,7 @@ def _tune(args) -> int:
         # into the box's corner and a limp wrist costs nothing unless orientation counts (#14).
         scenarios = sc
         actuator = Actuator.realistic(sc.arm) if plant == "realistic" else None
-        objective = Objective(position=1.0, orientation=default(args.orientation_weight, 1.0), torque_limit=10.0)
+        objective = dataclasses.replace(objective_default, orientation=default(args.orientation_weight, objective_default.orientation))
         box = param.Diagonal(K_bounds=(1.0, default(args.K_max, 1e5)), B_bounds=(0.01, default(args.B_max, 1e4)))
     gains0 = read_gains(args.gains) if args.gains else sc.gains
     if args.method == "cmaes" and (args.lr is not None or args.starts is not None):

@@ -81,3 +81,9 @@ class Objective:
         terms = self.terms(r, F_d)
         loss = sum(getattr(self, name) * value for name, value in terms.items())
         return loss + self.divergence * r.diverged.astype(loss.dtype)
+
+
+# What jaximp.tune and evaluate score unless told (and the CLI's tune): tracking in position and
+# orientation, 1 mm counting as 1 deg, and torque beyond the motor limits. On position alone the
+# tuned rotational gains fall to their lower bounds and the wrist goes limp (#14).
+DEFAULT = Objective(position=1.0, orientation=1.0, torque_limit=10.0)

@@ -36,6 +36,7 @@ from jaximp.actuator import Actuator
 from jaximp.control import LAW_GAINS, Gains
 from jaximp.errors import CompileWarning, GradientWarning, JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
+from jaximp.objectives import DEFAULT as DEFAULT_OBJECTIVE
 from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
@@ -855,7 +856,7 @@ def tune(
     gains0: Gains,
     *,
     method: str = "cmaes",
-    objective: Objective = Objective(),
+    objective: Objective = DEFAULT_OBJECTIVE,
     steps: int = 100,
     time_budget: float | None = None,
     param=None,
@@ -915,7 +916,9 @@ def tune(
         and 1.5 % lower on 198, where CMA-ES stalls (the gradient alone: 2.2 % lower); 1.10x and
         1.07x higher on contact with 42 and 198 parameters, where CMA-ES was still improving when
         it switched, and 1.05x on the collision task with 42.
-      objective: :class:`jaximp.objectives.Objective` (default: RMS position error in mm).
+      objective: :class:`jaximp.objectives.Objective`; by default :data:`jaximp.objectives.DEFAULT`,
+        RMS position error in mm plus RMS orientation error in deg plus 10 x the torque-limit
+        penalty (on position alone the wrist goes limp).
       steps: generations (CMA-ES) or update steps (gradient), or both together (cmaes+gradient).
       time_budget: stop after the step during which this many seconds of tuning had passed
         (compilation included; a resumed run counts its earlier time), or at ``steps``, whichever
@@ -986,7 +989,8 @@ def tune(
 
     Example:
       >>> from jaximp import Actuator, param, scenario
-      >>> from jaximp.objectives import Objective
+      >>> from jaximp.objectives import DEFAULT as DEFAULT_OBJECTIVE
+from jaximp.objectives import Objective
       >>> sc = scenario.default()
       >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, orientation=1.0, torque_limit=10.0),
       ...               actuator=Actuator.realistic(sc.arm), steps=10_000, time_budget=60,
@@ -1183,7 +1187,7 @@ def evaluate(
     scenarios: Sequence[Scenario] | Scenario,
     gains,
     *,
-    objective: Objective = Objective(),
+    objective: Objective = DEFAULT_OBJECTIVE,
     law: str = "jt",
     actuator: Actuator | None = None,
     law_config=None,

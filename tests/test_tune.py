@@ -253,7 +253,7 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
     assert result.loss_history.min() < 0.7 * result.loss_history_all[0].max()
     assert result.K_history.shape == (8, 6) and result.B_history.shape == (8, 6)
     np.testing.assert_allclose(result.K_history[np.argmin(result.loss_history)], result.gains.K, rtol=1e-5)
-    objective = Objective()
+    objective = objectives.DEFAULT  # tune's default
     alone = [float(objective(jaximp.simulate(planar, s.reference, result.gains, q0=s.q0,
                                              actuator=jaximp.Actuator(saturation="smooth")), result.gains.F_d))
              for s in two]
@@ -277,6 +277,22 @@ def test_cmaes_is_the_default_and_scores_candidates_as_simulate_does(planar):
         seed1 = tune(sc, sc.gains, steps=2, population=12, seed=1)
     assert made == [] and not np.array_equal(seed2.loss_history_all[1], seed1.loss_history_all[1])
     assert tune(sc, sc.gains, steps=40, population=4, patience=2, min_improvement=0.5).steps < 40
+
+
+def test_default_objective_counts_the_wrist():
+    """tune and evaluate score orientation by default: on the PUMA 560's default move (realistic
+    plant), stiff translation with the rotational gains at their lower bounds scores better than
+    with a stiff wrist on position alone, and far worse by the default objective."""
+    from jaximp import scenario
+
+    sc = scenario.default(duration=0.3)
+    K, B = [1e4, 1e4, 1e4], [300.0, 300.0, 300.0]
+    settings = [jaximp.Gains(K=K + [100.0] * 3, B=B + [10.0] * 3), jaximp.Gains(K=K + [1.0] * 3, B=B + [0.01] * 3)]
+    actuator = jaximp.Actuator.realistic(sc.arm)
+    stiff, limp = jaximp.evaluate(sc, settings, actuator=actuator)[:, 0]
+    assert limp > 2 * stiff
+    stiff, limp = jaximp.evaluate(sc, settings, objective=Objective(position=1.0), actuator=actuator)[:, 0]
+    assert limp < stiff
 
 
 def test_cmaes_then_gradient_refines_cmaes_best_candidates_by_gradient_descent(planar, monkeypatch):
@@ -304,7 +320,7 @@ def test_cmaes_then_gradient_refines_cmaes_best_candidates_by_gradient_descent(p
     best, starts = np.min(result.loss_history_all[:2]), result.loss_history_all[2]
     assert starts[0] == pytest.approx(best, rel=1e-4) and np.all(np.diff(starts) >= -1e-4 * starts[1:])
     assert result.loss_history.min() <= best * (1 + 1e-4)
-    objective = Objective()
+    objective = objectives.DEFAULT  # tune's default
     alone = float(objective(jaximp.simulate(planar, sc.reference, result.gains, q0=Q0, actuator=jaximp.Actuator(saturation="smooth")),
                             result.gains.F_d))
     np.testing.assert_allclose(alone, result.loss_history.min(), rtol=1e-4)
@@ -637,7 +653,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar, solimp):
         assert len(onset) == 1 and "dmin = 0.9" in str(onset[0].message) and "SOFT_ONSET_SOLIMP" in str(onset[0].message)
     else:
         assert not onset, [str(w.message) for w in onset]
-    objective = Objective()
+    objective = objectives.DEFAULT  # tune's default
     alone = []
     for sc in scenarios:
         arm = jaximp.with_payload(planar, sc.payload) if sc.payload else planar
