@@ -36,8 +36,7 @@ from jaximp.actuator import Actuator
 from jaximp.control import LAW_GAINS, Gains
 from jaximp.errors import CompileWarning, GradientWarning, JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
-from jaximp.objectives import DEFAULT as DEFAULT_OBJECTIVE
-from jaximp.objectives import Objective
+from jaximp.objectives import DEFAULT as DEFAULT_OBJECTIVE, Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
@@ -989,11 +988,8 @@ def tune(
 
     Example:
       >>> from jaximp import Actuator, param, scenario
-      >>> from jaximp.objectives import DEFAULT as DEFAULT_OBJECTIVE
-from jaximp.objectives import Objective
       >>> sc = scenario.default()
-      >>> result = tune(sc, sc.gains, objective=Objective(position=1.0, orientation=1.0, torque_limit=10.0),
-      ...               actuator=Actuator.realistic(sc.arm), steps=10_000, time_budget=60,
+      >>> result = tune(sc, sc.gains, actuator=Actuator.realistic(sc.arm), steps=10_000, time_budget=60,
       ...               param=param.Diagonal(K_bounds=(1, 1e5), B_bounds=(0.01, 1e4)))   # doctest: +SKIP
     """
     scenarios = _scenario_list(scenarios, "tune")
