@@ -87,3 +87,6 @@ class Objective:
 # orientation, 1 mm counting as 1 deg, and torque beyond the motor limits. On position alone the
 # tuned rotational gains fall to their lower bounds and the wrist goes limp (#14).
 DEFAULT = Objective(position=1.0, orientation=1.0, torque_limit=10.0)
+# Their default where a scenario has a wall: the contact force's error as well, 1 N counting as
+# 1 mm; without it the tuned gains tracked the wanted force worse than the original's (README, "Tuning").
+DEFAULT_CONTACT = dataclasses.replace(DEFAULT, contact_force=1.0)

@@ -36,7 +36,8 @@ from jaximp.actuator import Actuator
 from jaximp.control import LAW_GAINS, Gains
 from jaximp.errors import CompileWarning, GradientWarning, JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
-from jaximp.objectives import DEFAULT as DEFAULT_OBJECTIVE, Objective
+from jaximp import objectives
+from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result
 from jaximp.scenario import Scenario
@@ -316,6 +317,15 @@ def _scenario_list(scenarios, verb: str) -> list:
     if not scenarios:
         raise JaximpError(f"{verb} needs at least one scenario")
     return scenarios
+
+
+def _objective(objective, scenarios) -> Objective:
+    """``objective``, checked, or the default for these scenarios (see :func:`tune`)."""
+    if objective is None:
+        return objectives.DEFAULT_CONTACT if any(s.wall is not None for s in scenarios) else objectives.DEFAULT
+    if not isinstance(objective, Objective):
+        raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
+    return objective
 
 
 def _setup(scenarios, law, actuator, law_config, dt, substeps):
@@ -855,7 +865,7 @@ def tune(
     gains0: Gains,
     *,
     method: str = "cmaes",
-    objective: Objective = DEFAULT_OBJECTIVE,
+    objective: Objective | None = None,
     steps: int = 100,
     time_budget: float | None = None,
     param=None,
@@ -917,7 +927,8 @@ def tune(
         it switched, and 1.05x on the collision task with 42.
       objective: :class:`jaximp.objectives.Objective`; by default :data:`jaximp.objectives.DEFAULT`,
         RMS position error in mm plus RMS orientation error in deg plus 10 x the torque-limit
-        penalty (on position alone the wrist goes limp).
+        penalty (on position alone the wrist goes limp), and where a scenario has a wall
+        :data:`jaximp.objectives.DEFAULT_CONTACT`, which adds the contact force's RMS error in N.
       steps: generations (CMA-ES) or update steps (gradient), or both together (cmaes+gradient).
       time_budget: stop after the step during which this many seconds of tuning had passed
         (compilation included; a resumed run counts its earlier time), or at ``steps``, whichever
@@ -997,8 +1008,7 @@ def tune(
         raise JaximpError(f"method must be one of {METHODS}, got {method!r}")
     if not (isinstance(steps, int) and steps >= 1):
         raise JaximpError(f"steps must be a positive integer, got {steps!r}")
-    if not isinstance(objective, Objective):
-        raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
+    objective = _objective(objective, scenarios)
     if not isinstance(gains0, Gains) or len(gains0.batch_shape) > 1:
         raise JaximpError("gains0 must be jaximp.Gains, optionally with one leading axis of starts")
     held = [name for name in LAW_GAINS if getattr(gains0, name) is not None and name not in getattr(param, "law_gains", ())]
@@ -1183,7 +1193,7 @@ def evaluate(
     scenarios: Sequence[Scenario] | Scenario,
     gains,
     *,
-    objective: Objective = DEFAULT_OBJECTIVE,
+    objective: Objective | None = None,
     law: str = "jt",
     actuator: Actuator | None = None,
     law_config=None,
@@ -1209,8 +1219,7 @@ def evaluate(
     """
     scenarios = _scenario_list(scenarios, "evaluate")
     batch, batched = _settings_batch(gains)
-    if not isinstance(objective, Objective):
-        raise JaximpError(f"objective must be a jaximp.objectives.Objective, got {type(objective).__name__}")
+    objective = _objective(objective, scenarios)
     actuator = Actuator(saturation="smooth") if actuator is None else actuator
     config, _, engine, row_inputs, _ = _setup(scenarios, law, actuator, law_config, dt, substeps)
     dtype = row_inputs[1].dtype

@@ -653,7 +653,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar, solimp):
         assert len(onset) == 1 and "dmin = 0.9" in str(onset[0].message) and "SOFT_ONSET_SOLIMP" in str(onset[0].message)
     else:
         assert not onset, [str(w.message) for w in onset]
-    objective = objectives.DEFAULT  # tune's default
+    objective = objectives.DEFAULT_CONTACT  # tune's default with a wall
     alone = []
     for sc in scenarios:
         arm = jaximp.with_payload(planar, sc.payload) if sc.payload else planar
@@ -661,6 +661,18 @@ def test_tune_averages_over_payloads_and_wall_placements(planar, solimp):
         alone.append(float(objective(r, gains.F_d)))
     assert alone[0] != pytest.approx(alone[1], rel=1e-3)
     np.testing.assert_allclose(result.loss_history[0], np.mean(alone), rtol=1e-4)
+
+
+def test_default_objective_scores_the_contact_force_where_there_is_a_wall(planar):
+    """Where a scenario has a wall, tune's and evaluate's default adds the contact force's error."""
+    ref = planar_reference(planar, 0.1)
+    gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
+    x0 = ref.position[0]
+    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
+    sc = Scenario(planar, ref, gains, q0=Q0, wall=jaximp.Wall(point=tuple(x0 + 0.005 * direction), normal=tuple(-direction)))
+    default = jaximp.evaluate(sc, gains)
+    np.testing.assert_allclose(default, jaximp.evaluate(sc, gains, objective=objectives.DEFAULT_CONTACT), rtol=1e-6)
+    assert default[0] > jaximp.evaluate(sc, gains, objective=objectives.DEFAULT)[0] + 0.1
 
 
 def test_tune_shards_starts_and_scenarios_across_devices():
