@@ -31,12 +31,11 @@ from tqdm import tqdm
 
 from jaximp import compile as _compile
 from jaximp import devices as _devices
-from jaximp import optim, rollout
+from jaximp import objectives, optim, rollout
 from jaximp.actuator import Actuator
 from jaximp.control import LAW_GAINS, Gains
 from jaximp.errors import CompileWarning, GradientWarning, JaximpError
 from jaximp.files import atomic_write, fingerprint, read_npz
-from jaximp import objectives
 from jaximp.objectives import Objective
 from jaximp.param import Diagonal
 from jaximp.result import Result

@@ -41,6 +41,13 @@ def planar_reference(planar, duration=0.05):
     return jaximp.quintic(poses[0], poses[1], duration, 1e-3)
 
 
+def wall_across(ref, distance, **wall):
+    """A wall across a reference's direction of motion, ``distance`` m beyond its start, facing it."""
+    x0 = ref.position[0]
+    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
+    return jaximp.Wall(point=tuple(x0 + distance * direction), normal=tuple(-direction), **wall)
+
+
 def fd_check(loss, K, B, rel=1e-4):
     """Directional derivative of loss(K, B) by central differences against jax.grad."""
     grad = jaximp.jit(jax.grad(loss, argnums=(0, 1)))(K, B)
@@ -57,10 +64,7 @@ def test_gradient_matches_finite_differences(planar, x64, case):
     ref = planar_reference(planar)
     wall = None
     if case != "jt" and case != "full":
-        # A wall just beyond the start, across the direction of motion.
-        x0 = ref.position[0]
-        direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
-        wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
+        wall = wall_across(ref, 0.01, solref=(0.02, 1.0))  # just beyond the start
     law = {"wall": "jt", "hybrid_tool_full": "hybrid"}.get(case, case)
     # The hybrid law in the tool's frame, with Khatib's operational-space motion law.
     config = jaximp.LawConfig(law=law, force_frame="tool", motion_law="full") if case == "hybrid_tool_full" else None
@@ -79,9 +83,7 @@ def test_gradient_with_respect_to_force_gains_matches_finite_differences(planar,
     """The hybrid law's force gains given in Gains are differentiable inputs (the wall of the
     test above, pressing with 2 N)."""
     ref = planar_reference(planar, 0.1)
-    x0 = ref.position[0]
-    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
-    wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
+    wall = wall_across(ref, 0.01, solref=(0.02, 1.0))
     F_d = jnp.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0])
     K, B = jnp.array([300.0, 200, 250, 10, 20, 15]), jnp.array([20.0, 15, 25, 1, 2, 1.5])
 
@@ -458,9 +460,7 @@ def test_tune_tunes_the_laws_other_gains_with_their_parameterisations(planar):
     together, by gradient descent and by CMA-ES; both lower the loss and keep their bounds. The
     admittance law's virtual inertia likewise, by gradient descent."""
     ref = planar_reference(planar, 0.1)
-    x0 = ref.position[0]
-    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
-    wall = jaximp.Wall(point=tuple(x0 + 0.01 * direction), normal=tuple(-direction), solref=(0.02, 1.0))
+    wall = wall_across(ref, 0.01, solref=(0.02, 1.0))
     gains0 = jaximp.Gains(K=[300.0, 200, 250, 10, 20, 15], B=[20.0, 15, 25, 1, 2, 1.5], F_d=[0.0, 0.0, -2.0, 0.0, 0.0, 0.0],
                           force_kp=0.05, force_ki=1.0)
     sc = Scenario(planar, ref, gains0, q0=Q0, wall=wall)
@@ -640,10 +640,7 @@ def test_tune_averages_over_payloads_and_wall_placements(planar, solimp):
     with a soft onset it does not."""
     ref = planar_reference(planar, 0.1)
     gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
-    x0 = ref.position[0]
-    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
-    walls = [jaximp.Wall(point=tuple(x0 + d * direction), normal=tuple(-direction), solref=(0.02, 1.0),
-                         **({} if solimp is None else {"solimp": solimp})) for d in (0.005, 0.01)]
+    walls = [wall_across(ref, d, solref=(0.02, 1.0), **({} if solimp is None else {"solimp": solimp})) for d in (0.005, 0.01)]
     scenarios = [Scenario(planar, ref, gains, q0=Q0, wall=w, payload=m) for w, m in zip(walls, (0.0, 0.5))]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -667,9 +664,7 @@ def test_default_objective_scores_the_contact_force_where_there_is_a_wall(planar
     """Where a scenario has a wall, tune's and evaluate's default adds the contact force's error."""
     ref = planar_reference(planar, 0.1)
     gains = jaximp.Gains(K=[50] * 6, B=[5] * 6)
-    x0 = ref.position[0]
-    direction = (ref.position[-1] - x0) / np.linalg.norm(ref.position[-1] - x0)
-    sc = Scenario(planar, ref, gains, q0=Q0, wall=jaximp.Wall(point=tuple(x0 + 0.005 * direction), normal=tuple(-direction)))
+    sc = Scenario(planar, ref, gains, q0=Q0, wall=wall_across(ref, 0.005))
     default = jaximp.evaluate(sc, gains)
     np.testing.assert_allclose(default, jaximp.evaluate(sc, gains, objective=objectives.DEFAULT_CONTACT), rtol=1e-6)
     assert default[0] > jaximp.evaluate(sc, gains, objective=objectives.DEFAULT)[0] + 0.1
