@@ -495,6 +495,9 @@ def test_tune_bad_input(planar):
         tune([sc, other], sc.gains)
     with pytest.raises(JaximpError, match="weight position must be a non-negative number"):
         Objective(position=-1.0)
+    for verb in (tune, jaximp.evaluate):
+        with pytest.raises(JaximpError, match="objective must be a jaximp.objectives.Objective, got str"):
+            verb(sc, sc.gains, objective="position")
     with pytest.raises(JaximpError, match="save_every must be a positive integer"):
         tune(sc, sc.gains, save_every=0)
     with pytest.raises(JaximpError, match="save_to must be a .npz path"):
